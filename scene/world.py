@@ -1,0 +1,189 @@
+"""The pybullet world: a fixed-step DIRECT client with the floor, a table, a rigid block and a robot.
+
+Contact handling: pybullet resolves the rigid contact between the tool sphere and the scene (its
+LCP keeps the sphere out of the block and applies Coulomb friction), and `contact()` reads the
+resulting normal and friction forces back as a `ContactRecord`. The project's own contact models
+(dynamics-based, Hertz, Kelvin-Voigt) compute the force that is *rendered* to the operator from
+that record and the robot state; they never push on the simulation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+import pybullet as p
+
+from scene.config import SceneConfig
+from scene.contact import ContactRecord, contact_from_points
+from scene.robots import RobotModel
+
+
+@dataclass(frozen=True)
+class WorldLayout:
+    """Where the world's objects are, in the world frame (the robot base is the origin)."""
+
+    block_center_m: tuple[float, float, float]
+    block_half_extents_m: tuple[float, float, float]
+    table_center_m: tuple[float, float, float]
+    table_half_extents_m: tuple[float, float, float]
+
+    @property
+    def block_top_z_m(self) -> float:
+        """Height of the block's top face."""
+        return self.block_center_m[2] + self.block_half_extents_m[2]
+
+
+def layout_for(robot: RobotModel, scene: SceneConfig) -> WorldLayout:
+    """Places the block under the tool at the robot's home pose and the table under the block.
+
+    Args:
+        robot: the loaded robot (its home pose and tool frame fix where the block goes).
+        scene: the scene section.
+
+    Returns:
+        The layout; the block's top is `scene.clearance_m` below the tool sphere.
+    """
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, robot.home_q_rad)
+    tool = data.oMf[robot.tool_frame_id].translation
+    bx, by, bz = (0.5 * s for s in scene.block_size_m)
+    top_z = float(tool[2]) - robot.tool_radius_m - scene.clearance_m
+    if top_z - 2.0 * bz <= 0.0:
+        raise ValueError(
+            f"scene: a {scene.block_size_m[2]} m block with clearance {scene.clearance_m} m does "
+            f"not fit under the {robot.name}'s tool at {tool[2]:.3f} m"
+        )
+    block_center = (float(tool[0]), float(tool[1]), top_z - bz)
+    table_top = top_z - 2.0 * bz
+    tx = 0.5 * scene.table_depth_m
+    table_center = (scene.table_near_edge_x_m + tx, block_center[1], 0.5 * table_top)
+    return WorldLayout(
+        block_center_m=block_center,
+        block_half_extents_m=(bx, by, bz),
+        table_center_m=table_center,
+        table_half_extents_m=(tx, 0.5 * scene.table_width_m, 0.5 * table_top),
+    )
+
+
+class PhysicsWorld:
+    """Owns one pybullet DIRECT client holding the scene and the robot under torque control.
+
+    Args:
+        robot: the loaded robot; its URDF is loaded into pybullet with the file's inertia.
+        scene: the scene section (fixed step, gravity, geometry, friction).
+    """
+
+    def __init__(self, robot: RobotModel, scene: SceneConfig) -> None:
+        self.robot = robot
+        self.scene = scene
+        self.layout = layout_for(robot, scene)
+        self.client = p.connect(p.DIRECT)
+        try:
+            self._build()
+        except Exception:
+            p.disconnect(self.client)
+            raise
+
+    def _build(self) -> None:
+        c, scene = self.client, self.scene
+        p.setTimeStep(scene.dt_s, physicsClientId=c)
+        p.setGravity(0.0, 0.0, -scene.gravity_m_per_s2, physicsClientId=c)
+        p.setPhysicsEngineParameter(
+            numSolverIterations=scene.solver_iterations,
+            deterministicOverlappingPairs=1,
+            physicsClientId=c,
+        )
+        self.body_names: dict[int, str] = {}
+        ground = p.createMultiBody(
+            0.0, p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c), physicsClientId=c
+        )
+        self.body_names[ground] = "ground"
+        lay = self.layout
+        for name, center, half in (
+            ("table", lay.table_center_m, lay.table_half_extents_m),
+            ("block", lay.block_center_m, lay.block_half_extents_m),
+        ):
+            shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
+            body = p.createMultiBody(0.0, shape, basePosition=center, physicsClientId=c)
+            p.changeDynamics(body, -1, lateralFriction=scene.block_friction, physicsClientId=c)
+            self.body_names[body] = name
+        self.block_body = next(b for b, n in self.body_names.items() if n == "block")
+        self.robot_body = p.loadURDF(
+            str(self.robot.urdf_path),
+            useFixedBase=True,
+            flags=p.URDF_USE_INERTIA_FROM_FILE,
+            physicsClientId=c,
+        )
+        self.body_names[self.robot_body] = self.robot.name
+        self._map_robot()
+        self.reset(self.robot.home_q_rad)
+
+    def _map_robot(self) -> None:
+        """Matches pybullet's joints to pinocchio's order and switches to torque control."""
+        c, body = self.client, self.robot_body
+        by_name: dict[str, int] = {}
+        link_by_name: dict[str, int] = {}
+        for j in range(p.getNumJoints(body, physicsClientId=c)):
+            info = p.getJointInfo(body, j, physicsClientId=c)
+            by_name[info[1].decode()] = j
+            link_by_name[info[12].decode()] = j
+            # Zero joint and link damping: pinocchio's model has none, and the two must agree.
+            p.changeDynamics(
+                body, j, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
+                physicsClientId=c,
+            )
+        p.changeDynamics(body, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
+        self.joint_indices = tuple(by_name[name] for name in self.robot.joint_names)
+        self.tool_link = link_by_name[self.robot.tool_frame]
+        p.changeDynamics(
+            body, self.tool_link, lateralFriction=self.scene.tool_friction, physicsClientId=c
+        )
+        # pybullet's default velocity motors would fight the torque command: switch them off.
+        p.setJointMotorControlArray(
+            body, self.joint_indices, p.VELOCITY_CONTROL,
+            forces=[0.0] * len(self.joint_indices), physicsClientId=c,
+        )
+
+    def reset(self, q_rad: Sequence[float], qd_rad_s: Sequence[float] | None = None) -> None:
+        """Teleports the robot to `q_rad` (and `qd_rad_s`, default zero)."""
+        qd = np.zeros(len(self.joint_indices)) if qd_rad_s is None else qd_rad_s
+        for j, qi, vi in zip(self.joint_indices, q_rad, qd, strict=True):
+            p.resetJointState(self.robot_body, j, float(qi), float(vi), physicsClientId=self.client)
+
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Returns (q_rad, qd_rad_s), each (nq,)."""
+        states = p.getJointStates(self.robot_body, self.joint_indices, physicsClientId=self.client)
+        q = np.array([s[0] for s in states])
+        qd = np.array([s[1] for s in states])
+        return q, qd
+
+    def apply_torques(self, tau_nm: np.ndarray) -> None:
+        """Commands joint torques for the next step."""
+        p.setJointMotorControlArray(
+            self.robot_body, self.joint_indices, p.TORQUE_CONTROL,
+            forces=tau_nm.tolist(), physicsClientId=self.client,
+        )
+
+    def step(self) -> None:
+        """Advances the simulation by one fixed step of `scene.dt_s`."""
+        p.stepSimulation(physicsClientId=self.client)
+
+    def contact(self) -> ContactRecord:
+        """Returns the tool's contact after the last step."""
+        points = p.getContactPoints(physicsClientId=self.client)
+        return contact_from_points(points, self.robot_body, self.tool_link, self.body_names)
+
+    def close(self) -> None:
+        """Disconnects the pybullet client (idempotent)."""
+        if self.client >= 0:
+            p.disconnect(self.client)
+            self.client = -1
+
+    def __enter__(self) -> PhysicsWorld:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
