@@ -21,7 +21,9 @@ from scene.errors import RobotFileError
 
 _DIST = "example-robot-data"
 _PACKAGE_PREFIX = "package://example-robot-data/"
-_DROPPED_LINKS = frozenset({"panda_hand", "panda_hand_tcp", "panda_leftfinger", "panda_rightfinger"})
+_DROPPED_LINKS = frozenset(
+    {"panda_hand", "panda_hand_tcp", "panda_leftfinger", "panda_rightfinger"}
+)
 
 
 def example_robot_data_root() -> Path:

@@ -6,8 +6,8 @@ geometry is primitive (one cylinder or box per link) and each link's inertia ten
 solid primitive with the link's listed mass, placed at the listed centre of mass. Frame-only links
 (`flange`) carry an explicit zero inertial so pybullet does not give them its default 1 kg.
 
-Run `python -m scene._urdf_tx60l` to rewrite `scene/assets/tx60l.urdf`; a test checks that the
-committed file is exactly this module's output.
+Run `.venv/bin/python scripts/gen_tx60l_urdf.py` to rewrite `scene/assets/tx60l.urdf`; a test
+checks that the committed file is exactly this module's output.
 """
 
 from __future__ import annotations
@@ -204,6 +204,8 @@ def tx60l_urdf_text() -> str:
     return "".join(parts)
 
 
-if __name__ == "__main__":
-    URDF_PATH.write_text(tx60l_urdf_text())
-    print(f"wrote {URDF_PATH}")
+
+def write_tx60l_urdf(path: Path = URDF_PATH) -> Path:
+    """Writes the generated URDF to `path` and returns it."""
+    path.write_text(tx60l_urdf_text())
+    return path

@@ -1,4 +1,4 @@
-"""The pybullet world: a fixed-step DIRECT client with the floor, a table, a rigid block and a robot.
+"""The pybullet world: a fixed-step DIRECT client with floor, table, rigid block and robot.
 
 Contact handling: pybullet resolves the rigid contact between the tool sphere and the scene (its
 LCP keeps the sphere out of the block and applies Coulomb friction), and `contact()` reads the
@@ -132,7 +132,11 @@ class PhysicsWorld:
             link_by_name[info[12].decode()] = j
             # Zero joint and link damping: pinocchio's model has none, and the two must agree.
             p.changeDynamics(
-                body, j, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
+                body,
+                j,
+                linearDamping=0.0,
+                angularDamping=0.0,
+                jointDamping=0.0,
                 physicsClientId=c,
             )
         p.changeDynamics(body, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
@@ -143,8 +147,11 @@ class PhysicsWorld:
         )
         # pybullet's default velocity motors would fight the torque command: switch them off.
         p.setJointMotorControlArray(
-            body, self.joint_indices, p.VELOCITY_CONTROL,
-            forces=[0.0] * len(self.joint_indices), physicsClientId=c,
+            body,
+            self.joint_indices,
+            p.VELOCITY_CONTROL,
+            forces=[0.0] * len(self.joint_indices),
+            physicsClientId=c,
         )
 
     def reset(self, q_rad: Sequence[float], qd_rad_s: Sequence[float] | None = None) -> None:
@@ -163,8 +170,11 @@ class PhysicsWorld:
     def apply_torques(self, tau_nm: np.ndarray) -> None:
         """Commands joint torques for the next step."""
         p.setJointMotorControlArray(
-            self.robot_body, self.joint_indices, p.TORQUE_CONTROL,
-            forces=tau_nm.tolist(), physicsClientId=self.client,
+            self.robot_body,
+            self.joint_indices,
+            p.TORQUE_CONTROL,
+            forces=tau_nm.tolist(),
+            physicsClientId=self.client,
         )
 
     def step(self) -> None:

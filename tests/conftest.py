@@ -1,0 +1,24 @@
+"""Shared fixtures: robots are loaded once per test session (pinocchio parsing is the slow part)."""
+
+from __future__ import annotations
+
+import pytest
+
+from scene.config import RobotConfig
+from scene.robots import ROBOT_NAMES, RobotModel, load_robot
+
+
+@pytest.fixture(scope="session", params=ROBOT_NAMES)
+def robot(request: pytest.FixtureRequest) -> RobotModel:
+    """Each robot of the registry in turn."""
+    return load_robot(RobotConfig(name=request.param))
+
+
+@pytest.fixture(scope="session")
+def panda() -> RobotModel:
+    return load_robot(RobotConfig(name="panda"))
+
+
+@pytest.fixture(scope="session")
+def tx60l() -> RobotModel:
+    return load_robot(RobotConfig(name="tx60l"))

@@ -1,0 +1,62 @@
+"""The installed `telehaptics` command, run as a real process."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+TELEHAPTICS = Path(sys.executable).with_name("telehaptics")
+
+
+def _run(*args: str) -> subprocess.CompletedProcess[str]:
+    assert TELEHAPTICS.exists(), f"console script missing: {TELEHAPTICS} (pip install -e .)"
+    return subprocess.run(
+        [str(TELEHAPTICS), *args], capture_output=True, text=True, timeout=120, check=False
+    )
+
+
+@pytest.mark.parametrize("robot", ["panda", "tx60l"])
+def test_bench_json_prints_exactly_one_object_with_the_documented_keys(robot: str) -> None:
+    proc = _run("bench", "--robot", robot, "--steps", "300", "--seconds", "0.3", "--json")
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)  # raises if stdout holds anything but one JSON document
+    assert result["robot"] == robot
+    free = result["free_run"]
+    assert free["steps"] == 300 and free["steps_per_s"] > 0
+    assert free["contact_share"] == 1.0, "the timed steps must press on the block"
+    assert set(free["stages_us"]) >= {"read_master", "control", "physics", "contact", "total"}
+    assert all(set(v) == {"p50", "p99"} for v in free["stages_us"].values())
+    paced = result["paced"]
+    assert set(paced["period_error_us"]) == {"p50", "p99", "max"}
+    assert paced["executed"] + paced["dropped_ticks"] == paced["slots"] == 300
+    assert 0.0 <= paced["late_share"] <= 1.0 and paced["rate_hz"] > 0
+
+
+def test_bench_table_is_the_default() -> None:
+    proc = _run("bench", "--steps", "200", "--seconds", "0")
+    assert proc.returncode == 0, proc.stderr
+    assert "steps/s" in proc.stdout and "control" in proc.stdout
+    assert "paced" not in proc.stdout
+
+
+def test_unknown_robot_is_a_clear_error_in_both_modes() -> None:
+    proc = _run("bench", "--robot", "ur5", "--json")
+    assert proc.returncode == 2
+    assert "ur5" in json.loads(proc.stdout)["error"]
+    proc = _run("bench", "--robot", "ur5")
+    assert proc.returncode == 2 and "ur5" in proc.stderr and "panda, tx60l" in proc.stderr
+
+
+def test_bad_numbers_are_refused() -> None:
+    proc = _run("bench", "--steps", "0", "--json")
+    assert proc.returncode == 2 and "--steps" in json.loads(proc.stdout)["error"]
+
+
+def test_help_explains_the_commands() -> None:
+    proc = _run("bench", "--help")
+    assert proc.returncode == 0
+    assert "period error" in proc.stdout and "--json" in proc.stdout

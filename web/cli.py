@@ -1,0 +1,121 @@
+"""The `telehaptics` command: the composition root. Headless subcommands call into `teleop/`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from scene.errors import RobotFileError, UnknownRobotError
+from scene.robots import ROBOT_NAMES, robot_spec
+
+_EXPECTED_ERRORS = (UnknownRobotError, RobotFileError, ValueError)
+
+
+def _add_json(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help="print exactly one JSON object on stdout (progress and warnings go to stderr)",
+    )
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="telehaptics",
+        description=(
+            "Teleoperation and haptic-rendering workbench: a simulated Franka Panda or Staubli "
+            "TX60L slave follows a master device; a 1 kHz loop renders the contact force."
+        ),
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    bench = sub.add_parser(
+        "bench",
+        help="time the 1 kHz haptic loop headless (free-running, then paced)",
+        description=(
+            "Runs Session.step with the tool pressing and sliding on the block: (a) free-running "
+            "deterministic steps, reporting steps per second and per-stage cost p50/p99; (b) a "
+            "real-time run paced to 1 kHz, reporting rate, period error p50/p99/max, the share "
+            "of ticks more than 0.5 ms late and the dropped ticks."
+        ),
+    )
+    bench.add_argument(
+        "--robot", default="panda", help=f"slave robot: {', '.join(ROBOT_NAMES)} (default panda)"
+    )
+    bench.add_argument(
+        "--steps",
+        type=int,
+        default=2000,
+        help="free-running steps to time (default 2000, i.e. 2 s of pressing and sliding)",
+    )
+    bench.add_argument(
+        "--seconds",
+        type=float,
+        default=5.0,
+        help="length of the paced 1 kHz run in seconds (default 5; 0 skips it)",
+    )
+    bench.add_argument(
+        "--fifo",
+        action="store_true",
+        help="run the paced loop at SCHED_FIFO priority (needs root or CAP_SYS_NICE; falls "
+        "back to normal priority with a warning)",
+    )
+    _add_json(bench)
+    return parser
+
+
+def _bench(args: argparse.Namespace) -> dict[str, Any]:
+    from tqdm import tqdm
+
+    from teleop.bench import run_bench
+
+    robot_spec(args.robot)  # fail fast with the list of robots
+    bar = tqdm(
+        total=max(1, round(args.seconds * 1000)),
+        desc="paced 1 kHz",
+        unit="tick",
+        file=sys.stderr,
+        disable=None,
+        leave=False,
+    )
+    done = [0]
+
+    def progress(slot: int, total: int) -> None:
+        bar.update(slot - done[0])
+        done[0] = slot
+
+    try:
+        return run_bench(args.robot, args.steps, args.seconds, args.fifo, progress)
+    finally:
+        bar.close()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the `telehaptics` console script.
+
+    Returns:
+        The process exit code: 0 on success, 2 for bad input (the error names what is wrong).
+    """
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "bench":
+            result = _bench(args)
+            if args.json:
+                print(json.dumps(result))
+            else:
+                from teleop.bench import bench_table
+
+                print(bench_table(result))
+    except _EXPECTED_ERRORS as err:
+        if args.json:
+            print(json.dumps({"error": str(err), "type": type(err).__name__}))
+        else:
+            print(f"telehaptics {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
