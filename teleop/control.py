@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg.lapack import dposv as _dposv
 
 from scene.robots import RobotModel
 from teleop.config import ControllerConfig
@@ -14,10 +14,18 @@ from teleop.config import ControllerConfig
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
-@functools.cache
-def _lower_indices(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Strictly-lower-triangle indices of an n x n matrix (to mirror pinocchio's upper half)."""
-    return np.tril_indices(n, -1)
+def _spd_solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Solves A X = B for symmetric positive definite A, reading only A's upper triangle.
+
+    LAPACK's Cholesky solve costs ~1 us here against ~4-18 us for `np.linalg.solve`. A matrix
+    that is not positive definite (it should never happen) falls back to an LU solve of the
+    symmetrised matrix.
+    """
+    _, x, info = _dposv(A, B)
+    if info == 0:
+        return x
+    full = np.triu(A) + np.triu(A, 1).T
+    return np.linalg.solve(full, B)
 
 
 @dataclass(frozen=True)
@@ -84,7 +92,7 @@ def cartesian_impedance(
 
     Discretisation: the damping acts on the velocity at the end of the step (implicit damping,
     as MuJoCo does for joint damping): with D_q = J^T D_C J, solve (M + dt D_q) qdd =
-    tau_K - D_q qd and command tau = M qdd + C qd + g. At 1 kHz the explicit form is unstable:
+    tau_K - D_q qd and command tau = tau_K - D_q (qd + dt qdd) + C qd + g. At 1 kHz the explicit form is unstable:
     max eig(dt M^-1 D_q) is 3.0 for the Panda's wrist and 114 for the TX60L's at home (stable
     needs < 2), because neither model carries the motors' reflected inertia.
 
@@ -116,22 +124,19 @@ def cartesian_impedance(
     e = np.empty(6)
     e[:3] = target_world_m - p
     e[3:] = pin.log3(R_world_target @ T.rotation.T)
-    M = pin.crba(model, data, q)
-    lower = _lower_indices(model.nv)
-    M[lower] = M.T[lower]  # pinocchio fills the upper triangle only
+    M = pin.crba(model, data, q)  # upper triangle only: the SPD solves below read just that
+    D_q = J.T @ (gains.damping[:, None] * J)
     tau_k = J.T @ (gains.stiffness * e)
     if robot.redundant:
-        Minv = pin.computeMinverse(model, data, q)
-        Minv[lower] = Minv.T[lower]
-        MinvJT = Minv @ J.T  # (nq, 6)
+        MinvJT = _spd_solve(M, J.T)  # (nq, 6)
         A = J @ MinvJT
         A.flat[:: A.shape[0] + 1] += gains.singular_damping
-        LJMinv = np.linalg.solve(A, MinvJT.T)  # Lambda J M^-1 = Jbar^T, (6, nq)
+        LJMinv = _spd_solve(A, MinvJT.T)  # Lambda J M^-1 = Jbar^T, (6, nq)
         tau_null = gains.null_stiffness * (robot.home_q_rad - q) - gains.null_damping * qd
         tau_k += tau_null - J.T @ (LJMinv @ tau_null)
-    D_q = J.T @ (gains.damping[:, None] * J)
-    qdd = np.linalg.solve(M + dt_s * D_q, tau_k - D_q @ qd)
-    tau = M @ qdd + pin.nonLinearEffects(model, data, q, qd)
+    qdd = _spd_solve(M + dt_s * D_q, tau_k - D_q @ qd)
+    # M qdd = tau_k - D_q (qd + dt qdd): the commanded torque needs no product with M.
+    tau = tau_k - D_q @ (qd + dt_s * qdd) + pin.nonLinearEffects(model, data, q, qd)
     limit = robot.tau_max_nm
     saturated = int(np.count_nonzero(np.abs(tau) > limit))
     if saturated:

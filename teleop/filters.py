@@ -35,6 +35,6 @@ def sliding_average_step(
     samples[state.next_index] = x_m
     count = min(state.count + 1, window)
     new_state = SlidingAverageState(samples, (state.next_index + 1) % window, count)
-    if count == window:
-        return new_state, samples.mean(axis=0)
-    return new_state, samples[:count].mean(axis=0)
+    # np.add.reduce skips np.mean's Python-level wrapper (~8 us of a 1 ms budget).
+    total = np.add.reduce(samples if count == window else samples[:count], axis=0)
+    return new_state, total / count

@@ -7,6 +7,7 @@ damping and an operator-hand spring (so feedback pushes the handle) replaces thi
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -53,6 +54,7 @@ class WaypointPath:
     blend: str = "min_jerk"
     loop: bool = False
     _blend_fn: Callable[[float], float] = field(init=False, repr=False, compare=False)
+    _times: tuple[float, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         times = np.asarray(self.times_s, dtype=float)
@@ -69,6 +71,8 @@ class WaypointPath:
         object.__setattr__(self, "times_s", times)
         object.__setattr__(self, "points_m", points)
         object.__setattr__(self, "_blend_fn", _BLENDS[self.blend])
+        # bisect on a tuple is ~20x cheaper than np.searchsorted for a handful of waypoints.
+        object.__setattr__(self, "_times", tuple(times.tolist()))
 
     @property
     def duration_s(self) -> float:
@@ -77,14 +81,14 @@ class WaypointPath:
 
     def target_m(self, t_s: float) -> np.ndarray:
         """(3,) position on the path at `t_s`."""
-        times = self.times_s
+        times = self._times
         if self.loop:
             t_s = math.fmod(t_s, times[-1])
         if t_s <= 0.0:
             return self.points_m[0].copy()
         if t_s >= times[-1]:
             return self.points_m[-1].copy()
-        i = int(np.searchsorted(times, t_s, side="right")) - 1
+        i = bisect.bisect_right(times, t_s) - 1
         s = self._blend_fn((t_s - times[i]) / (times[i + 1] - times[i]))
         return self.points_m[i] + s * (self.points_m[i + 1] - self.points_m[i])
 
@@ -135,7 +139,8 @@ def read_master(state: MasterState, raw_target_m: object) -> MasterState:
         target = np.asarray(raw_target_m, dtype=float)
     except (TypeError, ValueError):
         target = None
-    if target is None or target.shape != (3,) or not np.isfinite(target).all():
+    # x . x is finite iff every component is finite and |x| < 1e154 m: one cheap check.
+    if target is None or target.shape != (3,) or not math.isfinite(float(target @ target)):
         return MasterState(state.target_m, state.rejected_targets + 1, state.feedback_force_n)
     return MasterState(target, state.rejected_targets, state.feedback_force_n)
 
