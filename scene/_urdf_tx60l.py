@@ -204,7 +204,6 @@ def tx60l_urdf_text() -> str:
     return "".join(parts)
 
 
-
 def write_tx60l_urdf(path: Path = URDF_PATH) -> Path:
     """Writes the generated URDF to `path` and returns it."""
     path.write_text(tx60l_urdf_text())

@@ -169,6 +169,7 @@ def _paced_json(stats: PacedStats, seconds: float, scheduler: str) -> dict[str, 
         "late_share": round(stats.late_share, 5),
         "late_threshold_us": stats.late_threshold_ns / 1e3,
         "dropped_ticks": stats.dropped_ticks,
+        "max_gap_us": round(stats.max_gap_us, 1),
         "scheduler": scheduler,
         "stages_us": _stages_json(stats.stage_ns),
     }
@@ -194,7 +195,8 @@ def bench_table(result: dict[str, Any]) -> str:
             f"  period error   p50 {err['p50']:8.1f} us   p99 {err['p99']:8.1f} us   "
             f"max {err['max']:8.1f} us",
             f"  late (> {paced['late_threshold_us']:.0f} us)  {100 * paced['late_share']:.2f} %"
-            f"   dropped ticks {paced['dropped_ticks']}",
+            f"   dropped ticks {paced['dropped_ticks']}"
+            f"   longest gap {paced['max_gap_us'] / 1e3:.1f} ms",
         ]
         lines += _stage_rows(paced["stages_us"])
     return "\n".join(lines)

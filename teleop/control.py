@@ -92,9 +92,10 @@ def cartesian_impedance(
 
     Discretisation: the damping acts on the velocity at the end of the step (implicit damping,
     as MuJoCo does for joint damping): with D_q = J^T D_C J, solve (M + dt D_q) qdd =
-    tau_K - D_q qd and command tau = tau_K - D_q (qd + dt qdd) + C qd + g. At 1 kHz the explicit form is unstable:
-    max eig(dt M^-1 D_q) is 3.0 for the Panda's wrist and 114 for the TX60L's at home (stable
-    needs < 2), because neither model carries the motors' reflected inertia.
+    tau_K - D_q qd and command tau = tau_K - D_q (qd + dt qdd) + C qd + g. At 1 kHz the
+    explicit form is unstable: max eig(dt M^-1 D_q) is 3.0 for the Panda's wrist and 114 for
+    the TX60L's at home (stable needs < 2), because neither model carries the motors' reflected
+    inertia.
 
     For a redundant arm (the Panda) tau_K also holds N^T (k_n (q_home - q) - d_n qd), with
     N^T = I - J^T Jbar^T the null-space projector of the dynamically consistent generalised

@@ -155,7 +155,9 @@ class PacedStats:
         slots: deadline-grid slots that elapsed (executed + dropped).
         executed: ticks that ran.
         dropped_ticks: slots skipped because a tick (or a host stall) overran them.
-        lateness_ns: (executed,) start time minus deadline of each tick: the period error.
+        lateness_ns: (executed,) start time minus deadline of each tick: the period error. It
+            stays under one period by construction (later slots are dropped instead).
+        start_ns: (executed,) clock time at which each tick started.
         late_threshold_ns: the lateness above which a tick counts as late.
         wall_s: elapsed wall time from the first deadline to the end of the last tick.
         stage_ns: (executed, n_stages) per-stage cost.
@@ -165,6 +167,7 @@ class PacedStats:
     executed: int
     dropped_ticks: int
     lateness_ns: np.ndarray
+    start_ns: np.ndarray
     late_threshold_ns: int
     wall_s: float
     stage_ns: np.ndarray
@@ -180,6 +183,13 @@ class PacedStats:
         if self.executed == 0:
             return 0.0
         return float(np.count_nonzero(self.lateness_ns > self.late_threshold_ns)) / self.executed
+
+    @property
+    def max_gap_us(self) -> float:
+        """Longest interval between two executed tick starts (a host stall shows here)."""
+        if self.executed < 2:
+            return 0.0
+        return float(np.diff(self.start_ns).max()) / 1e3
 
     @property
     def period_error_us(self) -> Percentiles:
@@ -218,6 +228,7 @@ def run_paced(
     n_stages = session.stage_ns.shape[0]
     stage_ns = np.zeros((slots, n_stages), dtype=np.int64)
     lateness = np.zeros(slots, dtype=np.int64)
+    starts = np.zeros(slots, dtype=np.int64)
     dt_s = session.dt_s
     first_deadline = clock.now_ns() + period_ns
     slot = 0
@@ -237,6 +248,7 @@ def run_paced(
         session.step(dt_s)
         end = clock.now_ns()
         lateness[executed] = start - (first_deadline + slot * period_ns)
+        starts[executed] = start
         stage_ns[executed] = session.stage_ns
         executed += 1
         slot += 1
@@ -247,6 +259,7 @@ def run_paced(
         executed=executed,
         dropped_ticks=dropped,
         lateness_ns=lateness[:executed],
+        start_ns=starts[:executed],
         late_threshold_ns=late_threshold_ns,
         wall_s=(end - first_deadline) * 1e-9 if executed else 0.0,
         stage_ns=stage_ns[:executed],

@@ -34,6 +34,7 @@ def test_bench_json_prints_exactly_one_object_with_the_documented_keys(robot: st
     assert set(paced["period_error_us"]) == {"p50", "p99", "max"}
     assert paced["executed"] + paced["dropped_ticks"] == paced["slots"] == 300
     assert 0.0 <= paced["late_share"] <= 1.0 and paced["rate_hz"] > 0
+    assert paced["max_gap_us"] >= 900.0  # ticks are paced, never back to back
 
 
 def test_bench_table_is_the_default() -> None:

@@ -41,6 +41,7 @@ def test_on_time_ticks_have_zero_error_and_run_at_1_khz() -> None:
     # From the first deadline to the end of the last tick: 999 periods plus one tick's cost.
     assert stats.wall_s == pytest.approx(0.999 + 150e-6)
     assert np.all(np.diff(steps.started_at) == MS)
+    assert stats.max_gap_us == pytest.approx(1000.0)
 
 
 def test_an_overrun_drops_the_missed_slots_and_never_bursts() -> None:
@@ -67,6 +68,7 @@ def test_a_host_stall_of_200_ms_drops_its_slots() -> None:
     assert stats.dropped_ticks == 199
     assert stats.executed == 801
     assert stats.lateness_ns.max() == 300 * US
+    assert stats.max_gap_us == pytest.approx(200_300.0)
     assert steps.sim_time_s == pytest.approx(0.801)
 
 
