@@ -68,6 +68,13 @@ class RobotModel:
         return self.model.nv > 6
 
 
+def tool_pose(robot: RobotModel, q_rad: np.ndarray) -> pin.SE3:
+    """T_world_tool: the tool-sphere frame at configuration `q_rad` (the base is the world)."""
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, q_rad)
+    return data.oMf[robot.tool_frame_id].copy()
+
+
 def _readonly(values: np.ndarray) -> np.ndarray:
     out = np.array(values, dtype=float)
     out.flags.writeable = False

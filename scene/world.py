@@ -13,12 +13,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import pinocchio as pin
 import pybullet as p
 
 from scene.config import SceneConfig
 from scene.contact import ContactRecord, contact_from_points
-from scene.robots import RobotModel
+from scene.robots import RobotModel, tool_pose
 
 
 @dataclass(frozen=True)
@@ -46,9 +45,7 @@ def layout_for(robot: RobotModel, scene: SceneConfig) -> WorldLayout:
     Returns:
         The layout; the block's top is `scene.clearance_m` below the tool sphere.
     """
-    data = robot.model.createData()
-    pin.framesForwardKinematics(robot.model, data, robot.home_q_rad)
-    tool = data.oMf[robot.tool_frame_id].translation
+    tool = tool_pose(robot, robot.home_q_rad).translation
     bx, by, bz = (0.5 * s for s in scene.block_size_m)
     top_z = float(tool[2]) - robot.tool_radius_m - scene.clearance_m
     if top_z - 2.0 * bz <= 0.0:

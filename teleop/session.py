@@ -10,7 +10,7 @@ import numpy as np
 
 from haptics.feedback import feedback_force
 from scene.contact import ContactRecord
-from scene.robots import RobotModel, load_robot
+from scene.robots import RobotModel, load_robot, tool_pose
 from scene.world import PhysicsWorld
 from teleop.config import Config
 from teleop.control import ImpedanceGains, cartesian_impedance
@@ -78,23 +78,20 @@ class Session:
         self.config = config
         self.robot = robot if robot is not None else load_robot(config.robot)
         self.dt_s = config.scene.dt_s
-        self.world = PhysicsWorld(self.robot, config.scene)
-        self.source = source or press_slide_path(config.teleop.script, config.scene.clearance_m)
-        self._data = self.robot.model.createData()
+        # Everything that can refuse the configuration runs before the pybullet client exists.
         self._gains = ImpedanceGains.from_config(config.teleop.controller)
         self._filter = sliding_average_init(config.teleop.filter.window)
+        self.source = source or press_slide_path(config.teleop.script, config.scene.clearance_m)
+        self._data = self.robot.model.createData()
         self._master = MasterState(target_m=np.zeros(3))
         # The mapping anchors the master origin at the tool's home pose.
-        self._data_home = self.robot.model.createData()
-        import pinocchio as pin
-
-        pin.framesForwardKinematics(self.robot.model, self._data_home, self.robot.home_q_rad)
-        T_home = self._data_home.oMf[self.robot.tool_frame_id]
+        T_world_home = tool_pose(self.robot, self.robot.home_q_rad)
         self.mapping = FixedMapping(
-            anchor_world_m=T_home.translation.copy(),
-            R_world_tool=T_home.rotation.copy(),
+            anchor_world_m=T_world_home.translation.copy(),
+            R_world_tool=T_world_home.rotation.copy(),
             scale=config.teleop.mapping.scale,
         )
+        self.world = PhysicsWorld(self.robot, config.scene)
         self.step_index = 0
         self.torque_saturations = 0
         # Per-stage cost of the last tick, in ns; the runners copy it out after each step.

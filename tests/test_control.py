@@ -7,18 +7,12 @@ import pinocchio as pin
 import pytest
 
 from scene.config import SceneConfig
-from scene.robots import RobotModel
+from scene.robots import RobotModel, tool_pose
 from scene.world import PhysicsWorld
 from teleop.config import ControllerConfig
 from teleop.control import ImpedanceGains, cartesian_impedance
 
 GAINS = ImpedanceGains.from_config(ControllerConfig())
-
-
-def _tool_pose(robot: RobotModel, q: np.ndarray) -> pin.SE3:
-    data = robot.model.createData()
-    pin.framesForwardKinematics(robot.model, data, q)
-    return data.oMf[robot.tool_frame_id].copy()
 
 
 def _terms(robot: RobotModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -37,7 +31,7 @@ def test_one_centimetre_error_pulls_with_35_n(robot: RobotModel) -> None:
     dt = 0 removes the implicit-damping correction, leaving the continuous law.
     """
     q = robot.home_q_rad.copy()
-    T = _tool_pose(robot, q)
+    T = tool_pose(robot, q)
     target = T.translation + np.array([0.01, 0.0, 0.0])
     out = cartesian_impedance(
         robot, robot.model.createData(), q, np.zeros(robot.nq), target, T.rotation, GAINS, 0.0
@@ -51,7 +45,7 @@ def test_one_centimetre_error_pulls_with_35_n(robot: RobotModel) -> None:
 def test_null_space_torque_does_not_move_the_tool(panda: RobotModel) -> None:
     """Dynamic consistency (001 eq 8): Lambda J M^-1 (tau - g) = 0 for a pure posture torque."""
     q = panda.home_q_rad + np.array([0.2, 0.0, -0.2, 0.1, 0.1, 0.0, 0.1])
-    T = _tool_pose(panda, q)
+    T = tool_pose(panda, q)
     out = cartesian_impedance(
         panda, panda.model.createData(), q, np.zeros(7), T.translation, T.rotation, GAINS, 0.0
     )
@@ -74,7 +68,7 @@ def test_impedance_settles_on_a_free_space_target(robot: RobotModel) -> None:
     """2 cm away in free space: after 1.5 s the tool is within 0.1 mm of the target, at rest."""
     data = robot.model.createData()
     with PhysicsWorld(robot, SceneConfig()) as world:
-        T = _tool_pose(robot, robot.home_q_rad)
+        T = tool_pose(robot, robot.home_q_rad)
         target = T.translation + np.array([0.0, 0.02, 0.01])
         for _ in range(1500):
             q, qd = world.joint_state()
@@ -82,7 +76,7 @@ def test_impedance_settles_on_a_free_space_target(robot: RobotModel) -> None:
             world.apply_torques(out.tau_nm)
             world.step()
         q, qd = world.joint_state()
-    final = _tool_pose(robot, q)
+    final = tool_pose(robot, q)
     assert np.linalg.norm(final.translation - target) < 1e-4
     assert np.linalg.norm(pin.log3(T.rotation @ final.rotation.T)) < 1e-3
     assert np.abs(qd).max() < 1e-3
@@ -90,7 +84,7 @@ def test_impedance_settles_on_a_free_space_target(robot: RobotModel) -> None:
 
 def test_torques_are_clamped_to_the_effort_limits(tx60l: RobotModel) -> None:
     q = tx60l.home_q_rad.copy()
-    T = _tool_pose(tx60l, q)
+    T = tool_pose(tx60l, q)
     far = T.translation + np.array([0.0, 0.0, 1.0])  # 1 m error: 3500 N demanded
     out = cartesian_impedance(
         tx60l, tx60l.model.createData(), q, np.zeros(6), far, T.rotation, GAINS, 1e-3

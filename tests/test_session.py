@@ -145,3 +145,11 @@ def test_stage_costs_are_recorded_for_every_stage(panda: RobotModel) -> None:
         stats = run_deterministic(session, 20)
     assert stats.stage_ns.shape == (20, 8)
     assert (stats.stage_ns[:, 4] > 0).all()  # physics always costs something
+
+
+def test_a_bad_section_is_refused_before_the_world_is_built(panda: RobotModel) -> None:
+    from teleop.config import FilterConfig, TeleopConfig
+
+    bad = replace(_config(panda), teleop=TeleopConfig(filter=FilterConfig(window=0)))
+    with pytest.raises(ValueError, match="window must be >= 1"):
+        Session(bad, robot=panda)
