@@ -1,12 +1,19 @@
-"""Feedback shaping: from the contact force on the slave's tool to the force on the master."""
+"""Feedback shaping, from the rendered contact force to the force on the master.
+
+Variable stiffness S(t) (003 eq 17), a per-step Butterworth low-pass, a force-rate limit and the
+clamp to the device's maximum force. Each is a pure function over a small state dataclass.
+"""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
+from scipy import signal
 
-from haptics.config import HapticsConfig
+from haptics._checks import positive
 
 
 def clamp_force_norm(force_n: np.ndarray, max_force_n: float) -> tuple[np.ndarray, bool]:
@@ -15,24 +22,144 @@ def clamp_force_norm(force_n: np.ndarray, max_force_n: float) -> tuple[np.ndarra
     Returns:
         (the clamped force, whether it was clamped).
     """
-    fx, fy, fz = force_n
+    fx, fy, fz = float(force_n[0]), float(force_n[1]), float(force_n[2])
     norm = math.sqrt(fx * fx + fy * fy + fz * fz)
     if norm <= max_force_n:
         return force_n, False
     return force_n * (max_force_n / norm), True
 
 
-def feedback_force(
-    contact_force_world_n: np.ndarray, config: HapticsConfig
-) -> tuple[np.ndarray, bool]:
-    """The force the master device renders for a contact force on the slave's tool.
+def rate_limit(previous_n: np.ndarray, force_n: np.ndarray, max_step_n: float) -> np.ndarray:
+    """Moves from `previous_n` toward `force_n` by at most `max_step_n` (norm) in one tick."""
+    step = force_n - previous_n
+    norm = math.sqrt(float(step @ step))
+    if norm <= max_step_n:
+        return force_n
+    return previous_n + step * (max_step_n / norm)
+
+
+# -- variable stiffness, 003 eq 17 --------------------------------------------------------------
+
+
+def _linear(s: float) -> float:
+    return s
+
+
+def _smoothstep(s: float) -> float:
+    return s * s * (3.0 - 2.0 * s)
+
+
+RAMP_SHAPES: dict[str, Callable[[float], float]] = {"linear": _linear, "smoothstep": _smoothstep}
+MAX_RAMP_S = 0.1  # 003: "t0 is generally below 0.1 s"
+
+
+def ramp_value(t_since_onset_s: float, t0_s: float, shape: str = "linear") -> float:
+    """003 eq 17's S(t): 0 at t <= 0, 1 at t >= t0, rising monotonically between.
 
     Args:
-        contact_force_world_n: (3,) force the environment applies to the tool, world frame.
-        config: the haptics section (scale, device maximum).
+        t_since_onset_s: time since the contact began.
+        t0_s: rise time, in (0, 0.1] s.
+        shape: "linear" or "smoothstep" (zero slope at both ends).
+    """
+    if not 0.0 < t0_s <= MAX_RAMP_S:
+        raise ValueError(f"variable stiffness (003 eq 17): t0_s must be in (0, 0.1], got {t0_s}")
+    try:
+        blend = RAMP_SHAPES[shape]
+    except KeyError:
+        raise ValueError(
+            f"variable stiffness: unknown shape {shape!r}; use {', '.join(RAMP_SHAPES)}"
+        ) from None
+    if not math.isfinite(t_since_onset_s) or t_since_onset_s <= 0.0:
+        return 0.0
+    if t_since_onset_s >= t0_s:
+        return 1.0
+    return blend(t_since_onset_s / t0_s)
+
+
+@dataclass(frozen=True)
+class RampState:
+    """Contact bookkeeping for S(t).
+
+    Attributes:
+        onset_s: when the current contact began (None while separated).
+        last_contact_s: the last tick that was in contact.
+    """
+
+    onset_s: float | None = None
+    last_contact_s: float = -math.inf
+
+
+def ramp_step(
+    state: RampState, in_contact: bool, t_s: float, t0_s: float, release_s: float, shape: str
+) -> tuple[RampState, float, bool]:
+    """Advances the ramp by one tick: returns (new state, S, whether this tick is an onset).
+
+    A contact starts the ramp from 0. Separation resets it only after `release_s` without
+    contact, so a grazing contact that flickers on and off does not restart S every tick.
+    """
+    if in_contact:
+        if state.onset_s is None or t_s - state.last_contact_s > release_s:
+            new = RampState(onset_s=t_s, last_contact_s=t_s)
+            return new, 0.0, True
+        new = RampState(onset_s=state.onset_s, last_contact_s=t_s)
+        return new, ramp_value(t_s - state.onset_s, t0_s, shape), False
+    if state.onset_s is not None and t_s - state.last_contact_s > release_s:
+        return RampState(None, state.last_contact_s), 0.0, False
+    s = 0.0 if state.onset_s is None else ramp_value(t_s - state.onset_s, t0_s, shape)
+    return state, s, False
+
+
+# -- low-pass -------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LowPass:
+    """A digital Butterworth low-pass as second-order sections (scipy's design).
+
+    Attributes:
+        sos: (n_sections, 6) [b0, b1, b2, 1, a1, a2] per section.
+        cutoff_hz, order, dt_s: what it was designed for.
+    """
+
+    sos: np.ndarray
+    cutoff_hz: float
+    order: int
+    dt_s: float
+
+
+def design_lowpass(cutoff_hz: float, dt_s: float, order: int = 2) -> LowPass:
+    """Designs a Butterworth low-pass of `order` at `cutoff_hz` for sampling period `dt_s`."""
+    where = "low-pass"
+    positive(where, "cutoff_hz", cutoff_hz)
+    positive(where, "dt_s", dt_s)
+    nyquist = 0.5 / dt_s
+    if cutoff_hz >= nyquist:
+        raise ValueError(f"{where}: cutoff_hz={cutoff_hz} must be below Nyquist ({nyquist} Hz)")
+    if order < 1:
+        raise ValueError(f"{where}: order must be >= 1, got {order}")
+    sos = signal.butter(order, cutoff_hz, btype="low", fs=1.0 / dt_s, output="sos")
+    return LowPass(sos=np.asarray(sos), cutoff_hz=cutoff_hz, order=order, dt_s=dt_s)
+
+
+def lowpass_init(lp: LowPass, x0: np.ndarray | None = None) -> np.ndarray:
+    """Filter state (n_sections, 2, 3), at rest on `x0` (default zero)."""
+    zi = signal.sosfilt_zi(lp.sos)  # (n_sections, 2) for a unit step
+    x0 = np.zeros(3) if x0 is None else x0
+    return zi[:, :, None] * x0[None, None, :]
+
+
+def lowpass_step(lp: LowPass, z: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One sample of the filter on a (3,) vector (transposed direct form II per section).
 
     Returns:
-        ((3,) feedback force in the world frame, whether the device clamp was active).
+        (new state, filtered (3,) vector).
     """
-    assert contact_force_world_n.shape == (3,)
-    return clamp_force_norm(config.force_scale * contact_force_world_n, config.max_feedback_force_n)
+    z = z.copy()
+    y = x
+    for i, (b0, b1, b2, _, a1, a2) in enumerate(lp.sos):
+        z0, z1 = z[i, 0], z[i, 1]
+        out = b0 * y + z0
+        z[i, 0] = b1 * y - a1 * out + z1
+        z[i, 1] = b2 * y - a2 * out
+        y = out
+    return z, y

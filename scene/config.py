@@ -35,8 +35,12 @@ class SceneConfig:
     table_width_m: float = 0.8
     block_size_m: tuple[float, float, float] = (0.30, 0.30, 0.06)
     clearance_m: float = 0.05
-    # Bullet multiplies the two bodies' coefficients, so the tool is 1.0 and the block carries
-    # the pair's Coulomb coefficient (steel on wood, dry: about 0.4).
-    block_friction: float = 0.4
+    # The block's material (scene.materials): its friction, and, for a soft material, the
+    # simulation's contact compliance. Bullet multiplies the two bodies' friction coefficients,
+    # so the tool is 1.0 and the block carries the pair's coefficient against steel.
+    block_material: str = "wood"
+    material_set: str = "realistic"
     tool_friction: float = 1.0
+    # A soft block is simulated with a linear contact spring: Hertz linearised at this depth.
+    soft_contact_depth_m: float = 0.005
     solver_iterations: int = 50

@@ -17,6 +17,7 @@ import pybullet as p
 
 from scene.config import SceneConfig
 from scene.contact import ContactRecord, contact_from_points
+from scene.materials import Material, get_material, linearised_hertz_stiffness_n_per_m
 from scene.robots import RobotModel, tool_pose
 
 
@@ -93,6 +94,7 @@ class PhysicsWorld:
             deterministicOverlappingPairs=1,
             physicsClientId=c,
         )
+        self.block_material = get_material(scene.block_material, scene.material_set)
         self.body_names: dict[int, str] = {}
         ground = p.createMultiBody(
             0.0, p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c), physicsClientId=c
@@ -105,9 +107,9 @@ class PhysicsWorld:
         ):
             shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
             body = p.createMultiBody(0.0, shape, basePosition=center, physicsClientId=c)
-            p.changeDynamics(body, -1, lateralFriction=scene.block_friction, physicsClientId=c)
             self.body_names[body] = name
         self.block_body = next(b for b, n in self.body_names.items() if n == "block")
+        self._apply_material(self.block_body, self.block_material)
         self.robot_body = p.loadURDF(
             str(self.robot.urdf_path),
             useFixedBase=True,
@@ -117,6 +119,19 @@ class PhysicsWorld:
         self.body_names[self.robot_body] = self.robot.name
         self._map_robot()
         self.reset(self.robot.home_q_rad)
+
+    def _apply_material(self, body: int, material: Material) -> None:
+        """Friction from the material; a soft one also gets a compliant contact (k, b)."""
+        c = self.client
+        p.changeDynamics(body, -1, lateralFriction=material.friction_coefficient, physicsClientId=c)
+        if material.soft:
+            k = linearised_hertz_stiffness_n_per_m(
+                material.effective_modulus_pa,
+                self.robot.tool_radius_m,
+                self.scene.soft_contact_depth_m,
+            )
+            b = 2.0 * material.damping_ratio * (k * material.effective_mass_kg) ** 0.5
+            p.changeDynamics(body, -1, contactStiffness=k, contactDamping=b, physicsClientId=c)
 
     def _map_robot(self) -> None:
         """Matches pybullet's joints to pinocchio's order and switches to torque control."""

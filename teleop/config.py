@@ -48,15 +48,12 @@ class ControllerConfig:
         null_damping_nm_s_per_rad: joint damping projected into the null space (Panda only).
         null_stiffness_nm_per_rad: a weak posture spring toward home in the null space, so the
             elbow does not drift over long sessions.
-        singular_damping: lambda^2 added to J M^-1 J^T before solving; it bounds the null-space
-            projector near singularities (its smallest eigenvalue is ~1e-2 in the workspace).
     """
 
     stiffness: tuple[float, ...] = (3500.0, 3500.0, 3500.0, 100.0, 100.0, 100.0)
     damping: tuple[float, ...] = (100.0, 100.0, 100.0, 18.0, 13.0, 15.0)
     null_damping_nm_s_per_rad: float = 2.0
     null_stiffness_nm_per_rad: float = 5.0
-    singular_damping: float = 1e-6
 
 
 @dataclass(frozen=True)

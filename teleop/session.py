@@ -8,8 +8,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from haptics.feedback import feedback_force
+from haptics.dynamics import slave_dynamics
+from haptics.renderer import HapticRenderer, RendererParams, RenderInput, RenderOutput
 from scene.contact import ContactRecord
+from scene.materials import get_material
 from scene.robots import RobotModel, load_robot, tool_pose
 from scene.world import PhysicsWorld
 from teleop.config import Config
@@ -25,7 +27,7 @@ STAGE_NAMES: tuple[str, ...] = (
     "control",
     "physics",
     "contact",
-    "feedback",
+    "render",
     "publish",
 )
 
@@ -49,6 +51,8 @@ class StepSnapshot:
     tool_world_m: np.ndarray
     tool_velocity_world_m_s: np.ndarray
     contact: ContactRecord
+    render: RenderOutput
+    master_velocity_m_s: np.ndarray
     feedback_force_n: np.ndarray
     feedback_clamped: bool
     rejected_targets: int
@@ -81,6 +85,17 @@ class Session:
         # Everything that can refuse the configuration runs before the pybullet client exists.
         self._gains = ImpedanceGains.from_config(config.teleop.controller)
         self._filter = sliding_average_init(config.teleop.filter.window)
+        material = get_material(config.scene.block_material, config.scene.material_set)
+        self.renderer = HapticRenderer(
+            RendererParams.build(
+                config.haptics,
+                material,
+                self.robot.tool_radius_m,
+                self.dt_s,
+                config.scene.soft_contact_depth_m,
+            )
+        )
+        self._previous_master_m: np.ndarray | None = None
         self.source = source or press_slide_path(config.teleop.script, config.scene.clearance_m)
         self._data = self.robot.model.createData()
         self._master = MasterState(target_m=np.zeros(3))
@@ -127,17 +142,11 @@ class Session:
         # 3. map master -> slave target
         target = map_to_slave(self.mapping, filtered)
         t3 = clock()
-        # 4. slave controller -> joint torques
+        # 4. slave controller -> joint torques (the dynamics terms are shared with the renderer)
         q, qd = self.world.joint_state()
+        dyn = slave_dynamics(self.robot, self._data, q, qd)
         control = cartesian_impedance(
-            self.robot,
-            self._data,
-            q,
-            qd,
-            target,
-            self.mapping.R_world_tool,
-            self._gains,
-            self.dt_s,
+            self.robot, dyn, target, self.mapping.R_world_tool, self._gains, self.dt_s
         )
         self.world.apply_torques(control.tau_nm)
         t4 = clock()
@@ -147,8 +156,14 @@ class Session:
         # 6. contact force (pybullet's rigid contact, normal and friction)
         contact = self.world.contact()
         t6 = clock()
-        # 7. feedback shaping
-        fb, clamped = feedback_force(contact.force_world_n, self.config.haptics)
+        # 7. contact force model, friction and feedback shaping
+        previous = self._previous_master_m if self._previous_master_m is not None else filtered
+        master_velocity = (filtered - previous) / self.dt_s
+        self._previous_master_m = filtered
+        render = self.renderer.step(
+            RenderInput(dyn, control.tau_task_nm, contact, master_velocity, t_s)
+        )
+        fb = render.feedback_force_n
         t7 = clock()
         # 8. apply to the master, publish the snapshot
         self._master = apply_feedback(master, fb)
@@ -162,11 +177,13 @@ class Session:
             q_rad=_frozen(q),
             qd_rad_s=_frozen(qd),
             tau_nm=_frozen(control.tau_nm),
-            tool_world_m=_frozen(control.tool_world_m),
-            tool_velocity_world_m_s=_frozen(control.tool_velocity_world_m_s),
+            tool_world_m=_frozen(dyn.p_world_tool),
+            tool_velocity_world_m_s=_frozen(dyn.v_world_tool[:3]),
             contact=contact,
+            render=render,
+            master_velocity_m_s=_frozen(master_velocity),
             feedback_force_n=_frozen(np.array(fb, dtype=float)),
-            feedback_clamped=clamped,
+            feedback_clamped=render.clamped,
             rejected_targets=master.rejected_targets,
             torque_saturations=self.torque_saturations,
         )

@@ -6,6 +6,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from haptics.dynamics import slave_dynamics
 from scene.config import SceneConfig
 from scene.robots import RobotModel, tool_pose
 from scene.world import PhysicsWorld
@@ -34,7 +35,12 @@ def test_one_centimetre_error_pulls_with_35_n(robot: RobotModel) -> None:
     T = tool_pose(robot, q)
     target = T.translation + np.array([0.01, 0.0, 0.0])
     out = cartesian_impedance(
-        robot, robot.model.createData(), q, np.zeros(robot.nq), target, T.rotation, GAINS, 0.0
+        robot,
+        slave_dynamics(robot, robot.model.createData(), q, np.zeros(robot.nq)),
+        target,
+        T.rotation,
+        GAINS,
+        0.0,
     )
     J, _, g = _terms(robot, q)
     expected = J.T @ np.array([35.0, 0.0, 0.0, 0.0, 0.0, 0.0]) + g
@@ -47,7 +53,12 @@ def test_null_space_torque_does_not_move_the_tool(panda: RobotModel) -> None:
     q = panda.home_q_rad + np.array([0.2, 0.0, -0.2, 0.1, 0.1, 0.0, 0.1])
     T = tool_pose(panda, q)
     out = cartesian_impedance(
-        panda, panda.model.createData(), q, np.zeros(7), T.translation, T.rotation, GAINS, 0.0
+        panda,
+        slave_dynamics(panda, panda.model.createData(), q, np.zeros(7)),
+        T.translation,
+        T.rotation,
+        GAINS,
+        0.0,
     )
     J, M, g = _terms(panda, q)
     task_accel = J @ np.linalg.solve(M, out.tau_nm - g)
@@ -72,7 +83,8 @@ def test_impedance_settles_on_a_free_space_target(robot: RobotModel) -> None:
         target = T.translation + np.array([0.0, 0.02, 0.01])
         for _ in range(1500):
             q, qd = world.joint_state()
-            out = cartesian_impedance(robot, data, q, qd, target, T.rotation, GAINS, 1e-3)
+            dyn = slave_dynamics(robot, data, q, qd)
+            out = cartesian_impedance(robot, dyn, target, T.rotation, GAINS, 1e-3)
             world.apply_torques(out.tau_nm)
             world.step()
         q, qd = world.joint_state()
@@ -87,7 +99,12 @@ def test_torques_are_clamped_to_the_effort_limits(tx60l: RobotModel) -> None:
     T = tool_pose(tx60l, q)
     far = T.translation + np.array([0.0, 0.0, 1.0])  # 1 m error: 3500 N demanded
     out = cartesian_impedance(
-        tx60l, tx60l.model.createData(), q, np.zeros(6), far, T.rotation, GAINS, 1e-3
+        tx60l,
+        slave_dynamics(tx60l, tx60l.model.createData(), q, np.zeros(6)),
+        far,
+        T.rotation,
+        GAINS,
+        1e-3,
     )
     assert out.saturated_joints > 0
     assert np.all(np.abs(out.tau_nm) <= tx60l.tau_max_nm)

@@ -7,8 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from haptics.config import HapticsConfig
-from haptics.feedback import clamp_force_norm, feedback_force
+from haptics.feedback import clamp_force_norm
 from teleop.config import ScriptConfig
 from teleop.filters import sliding_average_init, sliding_average_step
 from teleop.mapping import FixedMapping, map_to_slave
@@ -94,7 +93,7 @@ def test_fixed_mapping_scales_about_the_anchor() -> None:
 
 @given(st.tuples(finite, finite, finite), st.floats(0.1, 50.0))
 def test_feedback_never_exceeds_the_device_maximum(force: tuple, max_n: float) -> None:
-    out, clamped = feedback_force(np.array(force), HapticsConfig(max_feedback_force_n=max_n))
+    out, clamped = clamp_force_norm(np.array(force), max_n)
     assert np.linalg.norm(out) <= max_n * (1 + 1e-12)
     assert clamped == (np.linalg.norm(force) > max_n)
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from scene.config import RobotConfig
+from scene.materials import get_material
 from scene.robots import RobotModel
 from teleop.config import Config
 from teleop.master import press_slide_path
@@ -63,7 +64,8 @@ def test_pressing_5_mm_into_the_block_gives_the_impedance_force(robot: RobotMode
 def test_friction_opposes_sliding_and_stays_inside_the_coulomb_cone(robot: RobotModel) -> None:
     """While the tool slides: F_t . v_t < 0 and |F_t| <= mu F_n, with |F_t| ~ mu F_n."""
     config = _config(robot)
-    mu = config.scene.block_friction * config.scene.tool_friction  # Bullet multiplies them
+    wood = get_material(config.scene.block_material, config.scene.material_set)
+    mu = wood.friction_coefficient * config.scene.tool_friction  # Bullet multiplies them
     script = config.teleop.script
     start = round((script.approach_s + script.press_s) / 1e-3)
     end = start + round(2 * script.slide_s / 1e-3)
@@ -86,14 +88,17 @@ def test_friction_opposes_sliding_and_stays_inside_the_coulomb_cone(robot: Robot
     assert ratio == pytest.approx(mu, rel=0.05)
 
 
-def test_feedback_is_the_contact_force_clamped_to_the_device(panda: RobotModel) -> None:
-    snaps = _run(panda, 1500)
-    pressing = snaps[-1]
-    assert pressing.contact.normal_force_n > 12.0
+def test_feedback_is_the_rendered_force_clamped_to_the_device(panda: RobotModel) -> None:
+    """Pressing (17.5 N): the dynamics-based force (003 eq 6) matches pybullet's, the feedback
+    points along it and is clamped to the device's 12 N."""
+    pressing = _run(panda, 1500)[-1]
+    rendered = pressing.render
+    assert rendered.model == "rigid"  # wood renders as rigid by default
+    assert rendered.normal_force_n == pytest.approx(pressing.contact.normal_force_n, rel=0.03)
     assert pressing.feedback_clamped
     assert np.linalg.norm(pressing.feedback_force_n) == pytest.approx(12.0)
-    direction = pressing.contact.force_world_n / np.linalg.norm(pressing.contact.force_world_n)
-    np.testing.assert_allclose(pressing.feedback_force_n / 12.0, direction, atol=1e-12)
+    direction = rendered.contact_force_n / np.linalg.norm(rendered.contact_force_n)
+    np.testing.assert_allclose(pressing.feedback_force_n / 12.0, direction, atol=1e-3)
 
 
 class _FaultySource:

@@ -1,0 +1,35 @@
+"""Argument checks shared by the haptics functions: each error names the function and field."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def finite(where: str, name: str, value: float) -> float:
+    """Returns `value` or raises ValueError when it is NaN or infinite."""
+    if not math.isfinite(value):
+        raise ValueError(f"{where}: {name} must be finite, got {value}")
+    return value
+
+
+def positive(where: str, name: str, value: float) -> float:
+    """Returns `value` or raises ValueError unless it is finite and > 0."""
+    if not (math.isfinite(value) and value > 0.0):
+        raise ValueError(f"{where}: {name} must be > 0, got {value}")
+    return value
+
+
+def non_negative(where: str, name: str, value: float) -> float:
+    """Returns `value` or raises ValueError unless it is finite and >= 0."""
+    if not (math.isfinite(value) and value >= 0.0):
+        raise ValueError(f"{where}: {name} must be >= 0, got {value}")
+    return value
+
+
+def finite_vector(where: str, name: str, value: np.ndarray, size: int = 3) -> np.ndarray:
+    """Returns `value` or raises ValueError unless it is a finite vector of `size` entries."""
+    if value.shape != (size,) or not np.isfinite(value).all():
+        raise ValueError(f"{where}: {name} must be a finite ({size},) vector, got {value!r}")
+    return value

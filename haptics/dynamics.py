@@ -1,0 +1,106 @@
+"""The slave's rigid-body terms at one tick, computed once and shared by controller and renderer."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+from scipy.linalg.lapack import dposv as _dposv
+
+from scene.robots import RobotModel
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+# lambda^2 added to J M^-1 J^T before inverting it: below ~1e-3 relative to its smallest
+# eigenvalue in the workspace (>= 0.05 for both arms at home), it only matters near singularities,
+# where it bounds Lambda instead of letting it blow up.
+SINGULAR_DAMPING = 1e-6
+
+
+def spd_solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Solves A X = B for symmetric positive definite A, reading only A's upper triangle.
+
+    LAPACK's Cholesky solve costs ~1 us here against 4-18 us for `np.linalg.solve`. A matrix that
+    is not positive definite (it should never happen) falls back to an LU solve of the
+    symmetrised matrix.
+    """
+    _, x, info = _dposv(A, B)
+    if info == 0:
+        return x
+    full = np.triu(A) + np.triu(A, 1).T
+    return np.linalg.solve(full, B)
+
+
+@dataclass(frozen=True)
+class SlaveDynamics:
+    """Kinematics and dynamics of the slave at (q, qd), tool frame `tool_sphere`.
+
+    Attributes:
+        q, qd: (nq,) joint state.
+        p_world_tool: (3,) tool-sphere centre; R_world_tool: (3, 3) its orientation.
+        J: (6, nq) tool Jacobian, LOCAL_WORLD_ALIGNED (linear rows first).
+        v_world_tool: (6,) tool twist J qd (linear first).
+        M_upper: (nq, nq) mass matrix, upper triangle only (as pinocchio fills it).
+        nle: (nq,) C(q, qd) qd + g(q). gravity: (nq,) g(q).
+        MinvJT: (nq, 6) M^-1 J^T.
+        A: (6, 6) J M^-1 J^T, the inverse Cartesian mass matrix.
+        JbarT: (6, nq) Lambda J M^-1 = J^{T#}, the dynamically consistent generalised inverse of
+            J^T (001 eq 8), with Lambda = (A + SINGULAR_DAMPING I)^-1.
+    """
+
+    q: np.ndarray
+    qd: np.ndarray
+    p_world_tool: np.ndarray
+    R_world_tool: np.ndarray
+    J: np.ndarray
+    v_world_tool: np.ndarray
+    M_upper: np.ndarray
+    nle: np.ndarray
+    gravity: np.ndarray
+    MinvJT: np.ndarray
+    A: np.ndarray
+    JbarT: np.ndarray
+
+
+def slave_dynamics(
+    robot: RobotModel, data: pin.Data, q: np.ndarray, qd: np.ndarray
+) -> SlaveDynamics:
+    """Computes the slave's terms at (q, qd) with the caller's pinocchio scratch `data`.
+
+    Args:
+        robot: the loaded robot.
+        data: pinocchio data for `robot.model`, one per thread.
+        q, qd: (nq,) joint positions and velocities.
+
+    Returns:
+        The terms; arrays are fresh copies (safe to keep after `data` is reused).
+    """
+    assert q.shape == (robot.nq,) and qd.shape == (robot.nq,)
+    model, fid = robot.model, robot.tool_frame_id
+    pin.computeJointJacobians(model, data, q)
+    pin.updateFramePlacement(model, data, fid)
+    T = data.oMf[fid]
+    J = pin.getFrameJacobian(model, data, fid, _LWA)
+    M = pin.crba(model, data, q).copy()
+    nle = pin.nonLinearEffects(model, data, q, qd).copy()
+    gravity = pin.computeGeneralizedGravity(model, data, q).copy()
+    MinvJT = spd_solve(M, J.T)
+    A = J @ MinvJT
+    A_damped = A.copy()
+    A_damped.flat[:: A.shape[0] + 1] += SINGULAR_DAMPING
+    JbarT = spd_solve(A_damped, MinvJT.T)
+    return SlaveDynamics(
+        q=q,
+        qd=qd,
+        p_world_tool=T.translation.copy(),
+        R_world_tool=T.rotation.copy(),
+        J=J,
+        v_world_tool=J @ qd,
+        M_upper=M,
+        nle=nle,
+        gravity=gravity,
+        MinvJT=MinvJT,
+        A=A,
+        JbarT=JbarT,
+    )

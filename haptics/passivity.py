@@ -1,0 +1,60 @@
+"""Time-domain passivity observer and controller on the master port (Ryu, Kwon and Hannaford).
+
+Sign convention: the device applies `force_n` to the operator's hand, which moves with
+`velocity_m_s`. The power the operator puts into the rendered environment is -f . v; the
+observer integrates it. A passive environment never has a negative balance; when the balance
+goes negative the environment has generated energy, and the controller adds a damper
+f -> f - alpha v with alpha = -E / (|v|^2 dt), which dissipates exactly that excess.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PassivityState:
+    """Attributes:
+    energy_j: the observer's balance, energy absorbed by the environment so far (J).
+    dissipated_j: energy the controller's damper has removed so far (J).
+    active_ticks: ticks on which the controller acted.
+    """
+
+    energy_j: float = 0.0
+    dissipated_j: float = 0.0
+    active_ticks: int = 0
+
+
+def passivity_step(
+    state: PassivityState,
+    force_n: np.ndarray,
+    velocity_m_s: np.ndarray,
+    dt_s: float,
+    control: bool,
+    min_speed_m_s: float = 1e-6,
+) -> tuple[PassivityState, np.ndarray, float]:
+    """Observes the port energy for one tick and, if `control`, damps a negative balance.
+
+    Args:
+        state: the observer's state.
+        force_n: (3,) force the device is about to apply to the hand.
+        velocity_m_s: (3,) the hand's velocity this tick.
+        dt_s: the tick length.
+        control: whether the controller may modify the force (else only observe).
+        min_speed_m_s: below this speed the damper cannot act (alpha would blow up).
+
+    Returns:
+        (new state, (3,) force to apply, alpha in N s/m).
+    """
+    power_in = -float(force_n @ velocity_m_s)
+    energy = state.energy_j + power_in * dt_s
+    speed2 = float(velocity_m_s @ velocity_m_s)
+    if not control or energy >= 0.0 or speed2 < min_speed_m_s * min_speed_m_s:
+        return PassivityState(energy, state.dissipated_j, state.active_ticks), force_n, 0.0
+    alpha = -energy / (speed2 * dt_s)
+    damped = force_n - alpha * velocity_m_s
+    dissipated = alpha * speed2 * dt_s  # = -energy: the balance returns to zero
+    new = PassivityState(0.0, state.dissipated_j + dissipated, state.active_ticks + 1)
+    return new, damped, alpha

@@ -1,0 +1,322 @@
+"""`HapticRenderer`: contact model, friction and feedback chain, composed for `Session.step`.
+
+Per tick: normal force by the contact model (a dispatch table), the impact impulse at rigid onset,
+friction, then the feedback chain S(t) -> scale -> low-pass -> rate limit -> clamp -> passivity
+controller -> clamp (the device limit stays last). The math is `render_step`, a pure function of
+(params, state, input); the class only holds the state between ticks.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from haptics.config import CONTACT_MODEL_CHOICES, FRICTION_MODEL_CHOICES, HapticsConfig
+from haptics.dynamics import SlaveDynamics
+from haptics.feedback import (
+    RAMP_SHAPES,
+    LowPass,
+    RampState,
+    clamp_force_norm,
+    design_lowpass,
+    lowpass_init,
+    lowpass_step,
+    ramp_step,
+    rate_limit,
+)
+from haptics.friction import coulomb_threshold_friction, hertz_corrected_friction
+from haptics.passivity import PassivityState, passivity_step
+from haptics.rigid import (
+    dynamics_based_force,
+    impact_force_n,
+    normal_component,
+    normal_effective_mass_kg,
+)
+from haptics.soft import DeformationState, deformation_rates, hertz_force_n, kelvin_voigt_force_n
+from scene.contact import ContactRecord
+from scene.materials import Material, linearised_hertz_stiffness_n_per_m
+
+
+@dataclass(frozen=True)
+class RendererParams:
+    """Everything fixed for a session: the resolved model, material and filter design."""
+
+    config: HapticsConfig
+    model: str
+    material: Material
+    tool_radius_m: float
+    dt_s: float
+    lowpass: LowPass | None
+    kv_stiffness_n_per_m: float
+    kv_damping_n_s_per_m: float
+    soft_depth_m: float
+
+    @staticmethod
+    def build(
+        config: HapticsConfig,
+        material: Material,
+        tool_radius_m: float,
+        dt_s: float,
+        soft_depth_m: float = 0.005,
+    ) -> RendererParams:
+        """Checks the section and resolves the model, naming any bad field."""
+        if config.contact_model not in CONTACT_MODEL_CHOICES:
+            raise ValueError(
+                f"haptics: contact_model={config.contact_model!r}; use one of "
+                f"{', '.join(CONTACT_MODEL_CHOICES)}"
+            )
+        if config.friction_model not in FRICTION_MODEL_CHOICES:
+            raise ValueError(
+                f"haptics: friction_model={config.friction_model!r}; use one of "
+                f"{', '.join(FRICTION_MODEL_CHOICES)}"
+            )
+        if config.ramp_shape not in RAMP_SHAPES:
+            raise ValueError(f"haptics: ramp_shape={config.ramp_shape!r}; use {list(RAMP_SHAPES)}")
+        if not 0.0 < config.ramp_t0_s <= 0.1:
+            raise ValueError(f"haptics: ramp_t0_s must be in (0, 0.1] s, got {config.ramp_t0_s}")
+        for name in ("v_sigma_m_s", "max_feedback_force_n", "force_scale"):
+            value = getattr(config, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"haptics: {name} must be > 0, got {value}")
+        for name in ("hertz_friction_delta", "max_force_rate_n_per_s", "ramp_release_s"):
+            value = getattr(config, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"haptics: {name} must be >= 0, got {value}")
+        if not (math.isfinite(tool_radius_m) and tool_radius_m > 0):
+            raise ValueError(f"haptics: tool_radius_m must be > 0, got {tool_radius_m}")
+        model = (
+            material.default_model if config.contact_model == "material" else (config.contact_model)
+        )
+        k = linearised_hertz_stiffness_n_per_m(
+            material.effective_modulus_pa, tool_radius_m, soft_depth_m
+        )
+        b = 2.0 * material.damping_ratio * math.sqrt(k * material.effective_mass_kg)
+        lp = (
+            design_lowpass(config.lowpass_cutoff_hz, dt_s, config.lowpass_order)
+            if config.lowpass
+            else None
+        )
+        return RendererParams(config, model, material, tool_radius_m, dt_s, lp, k, b, soft_depth_m)
+
+
+@dataclass(frozen=True)
+class RenderInput:
+    """What the renderer reads each tick.
+
+    Attributes:
+        dyn: the slave's terms at the start of the tick.
+        tau_task_nm: (nq,) M qdd_d + V(q, qd_d), from the slave controller.
+        contact: the tool's contact after the physics step.
+        master_velocity_m_s: (3,) the master handle's velocity (passivity port).
+        t_s: simulated time of the tick.
+    """
+
+    dyn: SlaveDynamics
+    tau_task_nm: np.ndarray
+    contact: ContactRecord
+    master_velocity_m_s: np.ndarray
+    t_s: float
+
+
+@dataclass(frozen=True)
+class RendererState:
+    """What the renderer carries from tick to tick."""
+
+    ramp: RampState = field(default_factory=RampState)
+    deformation: DeformationState = field(default_factory=DeformationState)
+    lowpass_z: np.ndarray | None = None
+    previous_feedback_n: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    passivity: PassivityState = field(default_factory=PassivityState)
+    rejected_inputs: int = 0
+
+
+@dataclass(frozen=True)
+class RenderOutput:
+    """One tick of rendering.
+
+    Attributes:
+        model: the contact model that rendered it.
+        normal_force_n: F_n along the contact normal (impulse included), >= 0.
+        impulse_n: the impact impulse's share of F_n this tick (003 eq 8-11).
+        friction_force_n: (3,) F_t on the tool.
+        contact_force_n: (3,) F_n n + F_t, before feedback shaping (slave side).
+        ramp: S(t) in [0, 1].
+        feedback_force_n: (3,) the force on the master (after the whole chain).
+        clamped: whether the device clamp cut the force.
+        passivity_alpha: the passivity controller's damping this tick (N s/m).
+        passivity_energy_j: the observer's balance (negative = energy injected).
+    """
+
+    model: str
+    normal_force_n: float
+    impulse_n: float
+    friction_force_n: np.ndarray
+    contact_force_n: np.ndarray
+    ramp: float
+    feedback_force_n: np.ndarray
+    clamped: bool
+    passivity_alpha: float
+    passivity_energy_j: float
+
+
+def _rigid(
+    p: RendererParams, d: DeformationState, inp: RenderInput
+) -> tuple[float, DeformationState]:
+    wrench = dynamics_based_force(inp.dyn, inp.tau_task_nm)
+    return normal_component(wrench, inp.contact.normal_world), d
+
+
+def _hertz(
+    p: RendererParams, d: DeformationState, inp: RenderInput
+) -> tuple[float, DeformationState]:
+    depth = inp.contact.penetration_m
+    f = hertz_force_n(
+        p.material.youngs_modulus_pa, p.material.poisson_ratio, p.tool_radius_m, depth
+    )
+    return f, d
+
+
+def _kelvin_voigt(
+    p: RendererParams, d: DeformationState, inp: RenderInput
+) -> tuple[float, DeformationState]:
+    d, xd, xdd = deformation_rates(d, inp.contact.penetration_m, p.dt_s)
+    f = kelvin_voigt_force_n(
+        p.material.effective_mass_kg,
+        p.kv_damping_n_s_per_m,
+        p.kv_stiffness_n_per_m,
+        inp.contact.penetration_m,
+        xd,
+        xdd,
+    )
+    return f, d
+
+
+def _pybullet(
+    p: RendererParams, d: DeformationState, inp: RenderInput
+) -> tuple[float, DeformationState]:
+    return inp.contact.normal_force_n, d
+
+
+NormalModel = Callable[
+    [RendererParams, DeformationState, RenderInput], tuple[float, DeformationState]
+]
+NORMAL_MODELS: dict[str, NormalModel] = {
+    "rigid": _rigid,
+    "hertz": _hertz,
+    "kelvin_voigt": _kelvin_voigt,
+    "pybullet": _pybullet,
+}
+
+
+def _friction(p: RendererParams, fn: float, v_t: np.ndarray, depth_m: float) -> np.ndarray:
+    cfg, mat = p.config, p.material
+    if cfg.friction_model == "coulomb":
+        return coulomb_threshold_friction(mat.friction_coefficient, fn, v_t, cfg.v_sigma_m_s)
+    if cfg.friction_model == "hertz":
+        return hertz_corrected_friction(
+            mat.friction_coefficient,
+            fn,
+            mat.poisson_ratio,
+            p.tool_radius_m,
+            max(depth_m, 0.0),
+            v_t,
+            cfg.hertz_friction_delta,
+            p.kv_stiffness_n_per_m,
+            cfg.v_sigma_m_s,
+        )
+    return np.zeros(3)
+
+
+def _finite_input(inp: RenderInput) -> bool:
+    """One cheap check over every float the renderer reads (NaN and inf propagate into the sum)."""
+    v, tau, mv = inp.dyn.v_world_tool, inp.tau_task_nm, inp.master_velocity_m_s
+    c = inp.contact
+    total = (
+        float(v @ v) + float(tau @ tau) + float(mv @ mv) + float(c.normal_world @ c.normal_world)
+    )
+    return math.isfinite(total + c.penetration_m + c.normal_force_n + inp.t_s)
+
+
+_ZERO3 = np.zeros(3)
+_ZERO3.flags.writeable = False
+
+
+def render_step(
+    p: RendererParams, state: RendererState, inp: RenderInput
+) -> tuple[RendererState, RenderOutput]:
+    """Renders one tick. A non-finite input is counted and answered with a zero contact force
+    (the chain still runs, so the feedback fades through the filters instead of jumping)."""
+    cfg, contact = p.config, inp.contact
+    ok = _finite_input(inp)
+    rejected = state.rejected_inputs + (0 if ok else 1)
+    in_contact = ok and contact.in_contact
+    # The ramp's bookkeeping also finds contact onsets (with hysteresis) for the impulse, so it
+    # runs even when S(t) is switched off.
+    ramp_state, s, onset = ramp_step(
+        state.ramp, in_contact, inp.t_s, cfg.ramp_t0_s, cfg.ramp_release_s, cfg.ramp_shape
+    )
+    if not cfg.ramp:
+        s = 1.0
+    deformation = state.deformation
+    fn = impulse = 0.0
+    ft = _ZERO3
+    if in_contact:
+        n = contact.normal_world
+        fn, deformation = NORMAL_MODELS[p.model](p, deformation, inp)
+        v = inp.dyn.v_world_tool[:3]
+        vn = float(v @ n)
+        if p.model == "rigid" and cfg.impulse and onset:
+            impulse = impact_force_n(
+                normal_effective_mass_kg(inp.dyn, n), vn, p.material.restitution, p.dt_s
+            )
+            fn += impulse
+        ft = _friction(p, fn, v - vn * n, contact.penetration_m)
+        f = fn * n + ft
+    else:
+        deformation = DeformationState()
+        f = _ZERO3
+    out = (cfg.force_scale * s) * f
+    z = state.lowpass_z
+    if p.lowpass is not None:
+        if z is None:
+            z = lowpass_init(p.lowpass)
+        z, out = lowpass_step(p.lowpass, z, out)
+    if cfg.max_force_rate_n_per_s > 0.0:
+        out = rate_limit(state.previous_feedback_n, out, cfg.max_force_rate_n_per_s * p.dt_s)
+    out, clamped = clamp_force_norm(out, cfg.max_feedback_force_n)
+    mv = inp.master_velocity_m_s if ok else _ZERO3
+    passivity, out, alpha = passivity_step(state.passivity, out, mv, p.dt_s, cfg.passivity)
+    out, clamped_again = clamp_force_norm(out, cfg.max_feedback_force_n)
+    new_state = RendererState(ramp_state, deformation, z, out, passivity, rejected)
+    return new_state, RenderOutput(
+        model=p.model,
+        normal_force_n=fn,
+        impulse_n=impulse,
+        friction_force_n=ft,
+        contact_force_n=f,
+        ramp=s,
+        feedback_force_n=out,
+        clamped=clamped or clamped_again,
+        passivity_alpha=alpha,
+        passivity_energy_j=passivity.energy_j,
+    )
+
+
+class HapticRenderer:
+    """Holds the renderer's parameters and its state between ticks.
+
+    Args:
+        params: from `RendererParams.build`.
+    """
+
+    def __init__(self, params: RendererParams) -> None:
+        self.params = params
+        self.state = RendererState()
+
+    def step(self, inp: RenderInput) -> RenderOutput:
+        """Renders one tick and keeps the new state."""
+        self.state, out = render_step(self.params, self.state, inp)
+        return out
