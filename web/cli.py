@@ -11,6 +11,8 @@ from typing import Any
 from scene.errors import RobotFileError, UnknownRobotError
 from scene.robots import ROBOT_NAMES, robot_spec
 
+EXPERIMENTS = ("impact",)
+
 _EXPECTED_ERRORS = (UnknownRobotError, RobotFileError, ValueError)
 
 
@@ -63,6 +65,32 @@ def _parser() -> argparse.ArgumentParser:
         "back to normal priority with a warning)",
     )
     _add_json(bench)
+
+    experiment = sub.add_parser(
+        "experiment",
+        help="reproduce a paper's experiment in simulation (table as JSON, plots as PNG)",
+        description="Runs a scripted experiment headless and writes NAME.json and NAME.png.",
+    )
+    experiment.add_argument(
+        "name", help=f"experiment to run: {', '.join(EXPERIMENTS)}", metavar="NAME"
+    )
+    experiment.add_argument(
+        "--robot", default="panda", help=f"slave robot: {', '.join(ROBOT_NAMES)} (default panda)"
+    )
+    experiment.add_argument(
+        "--out",
+        default="out/experiments",
+        help="folder for the table and plots (default out/experiments; created if missing)",
+    )
+    experiment.add_argument(
+        "--speeds",
+        type=float,
+        nargs="+",
+        default=None,
+        metavar="M_PER_S",
+        help="impact: approach speeds in m/s (default 0.05 0.1 0.2)",
+    )
+    _add_json(experiment)
     return parser
 
 
@@ -92,6 +120,53 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
         bar.close()
 
 
+def _progress_bar(desc: str, unit: str):
+    """A tqdm bar on stderr (hidden when stderr is not a terminal) and its (done, total) hook."""
+    from tqdm import tqdm
+
+    bar = tqdm(desc=desc, unit=unit, file=sys.stderr, disable=None, leave=False)
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.update(done - bar.n)
+
+    return bar, progress
+
+
+def _experiment(args: argparse.Namespace) -> dict[str, Any]:
+    from pathlib import Path
+
+    from teleop.experiments.impact import SPEEDS_M_S, run_impact
+
+    if args.name not in EXPERIMENTS:
+        raise ValueError(f"unknown experiment {args.name!r}; available: {', '.join(EXPERIMENTS)}")
+    robot_spec(args.robot)
+    bar, progress = _progress_bar(f"experiment {args.name}", "case")
+    try:
+        speeds = tuple(args.speeds) if args.speeds else SPEEDS_M_S
+        return run_impact(args.robot, speeds, Path(args.out) / args.name, progress)
+    finally:
+        bar.close()
+
+
+def _experiment_table(result: dict[str, Any]) -> str:
+    rows = [
+        f"experiment impact: {result['robot']}, force scale {result['force_scale']}",
+        f"{'speed':>6} {'ramp':>5} {'lowp':>5} {'pass':>5} {'peak N':>8} {'settle s':>9} "
+        f"{'E_inj mJ':>9} {'pen mm':>7}",
+    ]
+    for c in result["cases"]:
+        settle = "-" if c["settle_s"] is None else f"{c['settle_s']:.3f}"
+        rows.append(
+            f"{c['speed_m_s']:>6} {c['ramp']!s:>5} {c['lowpass']!s:>5} {c['passivity']!s:>5} "
+            f"{c['peak_feedback_n']:8.3f} {settle:>9} {1e3 * c['energy_injected_j']:9.3f} "
+            f"{c['penetration_mm']:7.4f}"
+        )
+    files = result.get("files", {})
+    rows += [f"wrote {path}" for path in files.values()]
+    return "\n".join(rows)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `telehaptics` console script.
 
@@ -101,13 +176,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.command == "bench":
-            result = _bench(args)
-            if args.json:
-                print(json.dumps(result))
-            else:
-                from teleop.bench import bench_table
+            from teleop.bench import bench_table
 
-                print(bench_table(result))
+            result, table = _bench(args), bench_table
+        else:
+            result, table = _experiment(args), _experiment_table
+        print(json.dumps(result) if args.json else table(result))
     except _EXPECTED_ERRORS as err:
         if args.json:
             print(json.dumps({"error": str(err), "type": type(err).__name__}))
