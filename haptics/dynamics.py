@@ -16,6 +16,8 @@ _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 # eigenvalue in the workspace (>= 0.05 for both arms at home), it only matters near singularities,
 # where it bounds Lambda instead of letting it blow up.
 SINGULAR_DAMPING = 1e-6
+_DAMPING_6 = SINGULAR_DAMPING * np.eye(6)
+_DAMPING_6.flags.writeable = False
 
 
 def spd_solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -87,9 +89,7 @@ def slave_dynamics(
     gravity = pin.computeGeneralizedGravity(model, data, q).copy()
     MinvJT = spd_solve(M, J.T)
     A = J @ MinvJT
-    A_damped = A.copy()
-    A_damped.flat[:: A.shape[0] + 1] += SINGULAR_DAMPING
-    JbarT = spd_solve(A_damped, MinvJT.T)
+    JbarT = spd_solve(A + _DAMPING_6, MinvJT.T)
     return SlaveDynamics(
         q=q,
         qd=qd,

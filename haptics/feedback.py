@@ -119,12 +119,14 @@ class LowPass:
     Attributes:
         sos: (n_sections, 6) [b0, b1, b2, 1, a1, a2] per section.
         cutoff_hz, order, dt_s: what it was designed for.
+        sections: the same coefficients as Python floats (b0, b1, b2, a1, a2), for the step.
     """
 
     sos: np.ndarray
     cutoff_hz: float
     order: int
     dt_s: float
+    sections: tuple[tuple[float, float, float, float, float], ...] = ()
 
 
 def design_lowpass(cutoff_hz: float, dt_s: float, order: int = 2) -> LowPass:
@@ -137,29 +139,34 @@ def design_lowpass(cutoff_hz: float, dt_s: float, order: int = 2) -> LowPass:
         raise ValueError(f"{where}: cutoff_hz={cutoff_hz} must be below Nyquist ({nyquist} Hz)")
     if order < 1:
         raise ValueError(f"{where}: order must be >= 1, got {order}")
-    sos = signal.butter(order, cutoff_hz, btype="low", fs=1.0 / dt_s, output="sos")
-    return LowPass(sos=np.asarray(sos), cutoff_hz=cutoff_hz, order=order, dt_s=dt_s)
+    sos = np.asarray(signal.butter(order, cutoff_hz, btype="low", fs=1.0 / dt_s, output="sos"))
+    sections = tuple(
+        (float(b0), float(b1), float(b2), float(a1), float(a2)) for b0, b1, b2, _, a1, a2 in sos
+    )
+    return LowPass(sos=sos, cutoff_hz=cutoff_hz, order=order, dt_s=dt_s, sections=sections)
 
 
-def lowpass_init(lp: LowPass, x0: np.ndarray | None = None) -> np.ndarray:
-    """Filter state (n_sections, 2, 3), at rest on `x0` (default zero)."""
+# The filter state: for each section its two delay registers, each a (3,) vector.
+LowPassState = tuple[tuple[np.ndarray, np.ndarray], ...]
+
+
+def lowpass_init(lp: LowPass, x0: np.ndarray | None = None) -> LowPassState:
+    """Filter state at rest on `x0` (default zero)."""
     zi = signal.sosfilt_zi(lp.sos)  # (n_sections, 2) for a unit step
-    x0 = np.zeros(3) if x0 is None else x0
-    return zi[:, :, None] * x0[None, None, :]
+    x0 = np.zeros(3) if x0 is None else np.asarray(x0, dtype=float)
+    return tuple((zi[i, 0] * x0, zi[i, 1] * x0) for i in range(zi.shape[0]))
 
 
-def lowpass_step(lp: LowPass, z: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def lowpass_step(lp: LowPass, z: LowPassState, x: np.ndarray) -> tuple[LowPassState, np.ndarray]:
     """One sample of the filter on a (3,) vector (transposed direct form II per section).
 
     Returns:
         (new state, filtered (3,) vector).
     """
-    z = z.copy()
     y = x
-    for i, (b0, b1, b2, _, a1, a2) in enumerate(lp.sos):
-        z0, z1 = z[i, 0], z[i, 1]
+    new: list[tuple[np.ndarray, np.ndarray]] = []
+    for (b0, b1, b2, a1, a2), (z0, z1) in zip(lp.sections, z, strict=True):
         out = b0 * y + z0
-        z[i, 0] = b1 * y - a1 * out + z1
-        z[i, 1] = b2 * y - a2 * out
+        new.append((b1 * y - a1 * out + z1, b2 * y - a2 * out))
         y = out
-    return z, y
+    return tuple(new), y

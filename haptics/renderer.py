@@ -19,6 +19,7 @@ from haptics.dynamics import SlaveDynamics
 from haptics.feedback import (
     RAMP_SHAPES,
     LowPass,
+    LowPassState,
     RampState,
     clamp_force_norm,
     design_lowpass,
@@ -127,7 +128,7 @@ class RendererState:
 
     ramp: RampState = field(default_factory=RampState)
     deformation: DeformationState = field(default_factory=DeformationState)
-    lowpass_z: np.ndarray | None = None
+    lowpass_z: LowPassState | None = None
     previous_feedback_n: np.ndarray = field(default_factory=lambda: np.zeros(3))
     passivity: PassivityState = field(default_factory=PassivityState)
     rejected_inputs: int = 0

@@ -13,13 +13,14 @@ from typing import Any
 import numpy as np
 
 from scene.config import RobotConfig
-from scene.robots import load_robot
+from scene.robots import RobotModel, load_robot
 from teleop.config import Config
-from teleop.master import press_slide_path
+from teleop.master import WaypointPath, press_slide_path
 from teleop.runtime import (
     FreeRunStats,
     MonotonicClock,
     PacedStats,
+    Percentiles,
     run_deterministic,
     run_paced,
     stage_stats,
@@ -96,12 +97,42 @@ def run_bench(
         }
         if paced_seconds > 0:
             result["paced"] = _paced(session, config, paced_seconds, fifo, progress)
+    result["renderer_us"] = _renderer_costs(config, model, path, approach_steps)
     result["host"] = {
         "cpus": os.cpu_count(),
         "python": platform.python_version(),
         "machine": platform.machine(),
     }
     return result
+
+
+# Each contact model is timed on the material it renders by default.
+_MODEL_MATERIALS = {
+    "rigid": "wood",
+    "hertz": "silica_gel",
+    "kelvin_voigt": "sponge",
+    "pybullet": "wood",
+}
+
+
+def _renderer_costs(
+    config: Config, model: RobotModel, path: WaypointPath, approach_steps: int, steps: int = 1000
+) -> dict[str, dict[str, float]]:
+    """The render stage's p50 / p99 (us) for each contact model, pressing and sliding."""
+    render = STAGE_NAMES.index("render")
+    out: dict[str, dict[str, float]] = {}
+    for name, material in _MODEL_MATERIALS.items():
+        cfg = replace(
+            config,
+            scene=replace(config.scene, block_material=material),
+            haptics=replace(config.haptics, contact_model=name),
+        )
+        with Session(cfg, source=path, robot=model) as session:
+            run_deterministic(session, approach_steps)
+            stats = run_deterministic(session, steps)
+        pct = Percentiles.of_ns(stats.stage_ns[:, render])
+        out[name] = {"p50": round(pct.p50, 2), "p99": round(pct.p99, 2), "material": material}
+    return out
 
 
 def _free_json(free: FreeRunStats, normal_force_n: np.ndarray) -> dict[str, Any]:
@@ -199,6 +230,13 @@ def bench_table(result: dict[str, Any]) -> str:
             f"   longest gap {paced['max_gap_us'] / 1e3:.1f} ms",
         ]
         lines += _stage_rows(paced["stages_us"])
+    renderer = result.get("renderer_us")
+    if renderer:
+        lines += ["", "renderer per contact model (render stage, us)"]
+        lines += [
+            f"  {name:<13} p50 {v['p50']:7.1f}   p99 {v['p99']:7.1f}   ({v['material']})"
+            for name, v in renderer.items()
+        ]
     return "\n".join(lines)
 
 

@@ -94,7 +94,7 @@ def cartesian_impedance(
     e = np.empty(6)
     e[:3] = target_world_m - dyn.p_world_tool
     e[3:] = pin.log3(R_world_target @ dyn.R_world_tool.T)
-    D_q = J.T @ (gains.damping[:, None] * J)
+    D_q = (J.T * gains.damping) @ J
     tau_k = J.T @ (gains.stiffness * e)
     if robot.redundant:
         tau_null = gains.null_stiffness * (robot.home_q_rad - q) - gains.null_damping * qd
@@ -104,7 +104,8 @@ def cartesian_impedance(
     tau_task = tau_k - D_q @ (qd + dt_s * qdd) + (dyn.nle - dyn.gravity)
     tau = tau_task + dyn.gravity
     limit = robot.tau_max_nm
-    saturated = int(np.count_nonzero(np.abs(tau) > limit))
+    over = np.abs(tau) > limit
+    saturated = int(np.count_nonzero(over)) if over.any() else 0
     if saturated:
         tau = np.clip(tau, -limit, limit)
     return ControlOutput(tau, qdd, tau_task, saturated)
