@@ -141,6 +141,8 @@ def _free_json(free: FreeRunStats, normal_force_n: np.ndarray) -> dict[str, Any]
         "steps": free.steps,
         "wall_s": round(free.wall_s, 4),
         "steps_per_s": round(free.steps_per_s, 1),
+        # From the median step: the rate the loop sustains between host stalls.
+        "steps_per_s_p50": round(1e6 / max(_total_json(free.stage_ns)["p50"], 1e-9), 1),
         "contact_share": round(float(in_contact.mean()), 4),
         "normal_force_n_median": round(float(np.median(normal_force_n)), 3),
         "stages_us": _stages_json(free.stage_ns),
@@ -212,7 +214,8 @@ def bench_table(result: dict[str, Any]) -> str:
     free = result["free_run"]
     lines.append(
         f"free run   {free['steps']} steps in {free['wall_s']:.3f} s = "
-        f"{free['steps_per_s']:,.0f} steps/s  (in contact {100 * free['contact_share']:.0f} %, "
+        f"{free['steps_per_s']:,.0f} steps/s ({free['steps_per_s_p50']:,.0f} from the median step; "
+        f"in contact {100 * free['contact_share']:.0f} %, "
         f"median normal force {free['normal_force_n_median']:.2f} N)"
     )
     lines += _stage_rows(free["stages_us"])
