@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -38,32 +38,50 @@ from haptics.rigid import (
 )
 from haptics.soft import DeformationState, deformation_rates, hertz_force_n, kelvin_voigt_force_n
 from scene.contact import ContactRecord
-from scene.materials import Material, linearised_hertz_stiffness_n_per_m
+from scene.materials import Material, get_material, linearised_hertz_stiffness_n_per_m
+
+
+@dataclass(frozen=True)
+class MaterialTerms:
+    """A material and what the renderer derives from it once."""
+
+    material: Material
+    model: str
+    kv_stiffness_n_per_m: float  # Kelvin-Voigt k: Hertz linearised at the working depth
+    kv_damping_n_s_per_m: float  # b = 2 zeta sqrt(k m)
 
 
 @dataclass(frozen=True)
 class RendererParams:
-    """Everything fixed for a session: the resolved model, material and filter design."""
+    """Everything fixed between scene changes: the section, each object's material terms, the
+    filter design. `terms` maps object names (the contact record's `body`) to material terms;
+    anything else the tool touches (the floor) renders as `fallback`."""
 
     config: HapticsConfig
-    model: str
-    material: Material
+    terms: dict[str, MaterialTerms]
+    fallback: MaterialTerms
     tool_radius_m: float
     dt_s: float
     lowpass: LowPass | None
-    kv_stiffness_n_per_m: float
-    kv_damping_n_s_per_m: float
     soft_depth_m: float
 
     @staticmethod
     def build(
         config: HapticsConfig,
-        material: Material,
+        materials: dict[str, Material] | Material,
         tool_radius_m: float,
         dt_s: float,
         soft_depth_m: float = 0.005,
     ) -> RendererParams:
-        """Checks the section and resolves the model, naming any bad field."""
+        """Checks the section and resolves each object's model, naming any bad field.
+
+        Args:
+            config: the haptics section.
+            materials: object name -> material (one `Material` renders everything the same).
+            tool_radius_m: the tool sphere's radius.
+            dt_s: the tick.
+            soft_depth_m: depth at which Hertz is linearised for Kelvin-Voigt's k.
+        """
         if config.contact_model not in CONTACT_MODEL_CHOICES:
             raise ValueError(
                 f"haptics: contact_model={config.contact_model!r}; use one of "
@@ -88,19 +106,50 @@ class RendererParams:
                 raise ValueError(f"haptics: {name} must be >= 0, got {value}")
         if not (math.isfinite(tool_radius_m) and tool_radius_m > 0):
             raise ValueError(f"haptics: tool_radius_m must be > 0, got {tool_radius_m}")
-        model = (
-            material.default_model if config.contact_model == "material" else (config.contact_model)
+        if isinstance(materials, Material):
+            materials = {"*": materials}
+        terms = {
+            name: _terms(config, m, tool_radius_m, soft_depth_m) for name, m in materials.items()
+        }
+        fallback = (
+            next(iter(terms.values()))
+            if "*" in terms
+            else _terms(config, get_material("wood"), tool_radius_m, soft_depth_m)
         )
-        k = linearised_hertz_stiffness_n_per_m(
-            material.effective_modulus_pa, tool_radius_m, soft_depth_m
-        )
-        b = 2.0 * material.damping_ratio * math.sqrt(k * material.effective_mass_kg)
         lp = (
             design_lowpass(config.lowpass_cutoff_hz, dt_s, config.lowpass_order)
             if config.lowpass
             else None
         )
-        return RendererParams(config, model, material, tool_radius_m, dt_s, lp, k, b, soft_depth_m)
+        return RendererParams(config, terms, fallback, tool_radius_m, dt_s, lp, soft_depth_m)
+
+    def with_materials(self, materials: dict[str, Material]) -> RendererParams:
+        """The same parameters for a changed scene (a material change, a new obstacle)."""
+        terms = {
+            name: _terms(self.config, m, self.tool_radius_m, self.soft_depth_m)
+            for name, m in materials.items()
+        }
+        return replace(self, terms=terms)
+
+    def terms_for(self, body: str) -> MaterialTerms:
+        """The material terms of the object named `body`."""
+        return self.terms.get(body, self.fallback)
+
+    @property
+    def model(self) -> str:
+        """The model of the first object (the one a single-material session uses)."""
+        return next(iter(self.terms.values()), self.fallback).model
+
+
+def _terms(
+    config: HapticsConfig, material: Material, tool_radius_m: float, soft_depth_m: float
+) -> MaterialTerms:
+    model = material.default_model if config.contact_model == "material" else config.contact_model
+    k = linearised_hertz_stiffness_n_per_m(
+        material.effective_modulus_pa, tool_radius_m, soft_depth_m
+    )
+    b = 2.0 * material.damping_ratio * math.sqrt(k * material.effective_mass_kg)
+    return MaterialTerms(material, model, k, b)
 
 
 @dataclass(frozen=True)
@@ -139,7 +188,7 @@ class RenderOutput:
     """One tick of rendering.
 
     Attributes:
-        model: the contact model that rendered it.
+        model: the contact model that rendered it ("" when nothing was touched).
         normal_force_n: F_n along the contact normal (impulse included), >= 0.
         impulse_n: the impact impulse's share of F_n this tick (003 eq 8-11).
         friction_force_n: (3,) F_t on the tool.
@@ -164,30 +213,30 @@ class RenderOutput:
 
 
 def _rigid(
-    p: RendererParams, d: DeformationState, inp: RenderInput
+    p: RendererParams, m: MaterialTerms, d: DeformationState, inp: RenderInput
 ) -> tuple[float, DeformationState]:
     wrench = dynamics_based_force(inp.dyn, inp.tau_task_nm)
     return normal_component(wrench, inp.contact.normal_world), d
 
 
 def _hertz(
-    p: RendererParams, d: DeformationState, inp: RenderInput
+    p: RendererParams, m: MaterialTerms, d: DeformationState, inp: RenderInput
 ) -> tuple[float, DeformationState]:
     depth = inp.contact.penetration_m
     f = hertz_force_n(
-        p.material.youngs_modulus_pa, p.material.poisson_ratio, p.tool_radius_m, depth
+        m.material.youngs_modulus_pa, m.material.poisson_ratio, p.tool_radius_m, depth
     )
     return f, d
 
 
 def _kelvin_voigt(
-    p: RendererParams, d: DeformationState, inp: RenderInput
+    p: RendererParams, m: MaterialTerms, d: DeformationState, inp: RenderInput
 ) -> tuple[float, DeformationState]:
     d, xd, xdd = deformation_rates(d, inp.contact.penetration_m, p.dt_s)
     f = kelvin_voigt_force_n(
-        p.material.effective_mass_kg,
-        p.kv_damping_n_s_per_m,
-        p.kv_stiffness_n_per_m,
+        m.material.effective_mass_kg,
+        m.kv_damping_n_s_per_m,
+        m.kv_stiffness_n_per_m,
         inp.contact.penetration_m,
         xd,
         xdd,
@@ -196,13 +245,13 @@ def _kelvin_voigt(
 
 
 def _pybullet(
-    p: RendererParams, d: DeformationState, inp: RenderInput
+    p: RendererParams, m: MaterialTerms, d: DeformationState, inp: RenderInput
 ) -> tuple[float, DeformationState]:
     return inp.contact.normal_force_n, d
 
 
 NormalModel = Callable[
-    [RendererParams, DeformationState, RenderInput], tuple[float, DeformationState]
+    [RendererParams, MaterialTerms, DeformationState, RenderInput], tuple[float, DeformationState]
 ]
 NORMAL_MODELS: dict[str, NormalModel] = {
     "rigid": _rigid,
@@ -212,8 +261,10 @@ NORMAL_MODELS: dict[str, NormalModel] = {
 }
 
 
-def _friction(p: RendererParams, fn: float, v_t: np.ndarray, depth_m: float) -> np.ndarray:
-    cfg, mat = p.config, p.material
+def _friction(
+    p: RendererParams, m: MaterialTerms, fn: float, v_t: np.ndarray, depth_m: float
+) -> np.ndarray:
+    cfg, mat = p.config, m.material
     if cfg.friction_model == "coulomb":
         return coulomb_threshold_friction(mat.friction_coefficient, fn, v_t, cfg.v_sigma_m_s)
     if cfg.friction_model == "hertz":
@@ -225,7 +276,7 @@ def _friction(p: RendererParams, fn: float, v_t: np.ndarray, depth_m: float) -> 
             max(depth_m, 0.0),
             v_t,
             cfg.hertz_friction_delta,
-            p.kv_stiffness_n_per_m,
+            m.kv_stiffness_n_per_m,
             cfg.v_sigma_m_s,
         )
     return np.zeros(3)
@@ -264,17 +315,20 @@ def render_step(
     deformation = state.deformation
     fn = impulse = 0.0
     ft = _ZERO3
+    model = ""
     if in_contact:
         n = contact.normal_world
-        fn, deformation = NORMAL_MODELS[p.model](p, deformation, inp)
+        terms = p.terms_for(contact.body)
+        model = terms.model
+        fn, deformation = NORMAL_MODELS[model](p, terms, deformation, inp)
         v = inp.dyn.v_world_tool[:3]
         vn = float(v @ n)
-        if p.model == "rigid" and cfg.impulse and onset:
+        if model == "rigid" and cfg.impulse and onset:
             impulse = impact_force_n(
-                normal_effective_mass_kg(inp.dyn, n), vn, p.material.restitution, p.dt_s
+                normal_effective_mass_kg(inp.dyn, n), vn, terms.material.restitution, p.dt_s
             )
             fn += impulse
-        ft = _friction(p, fn, v - vn * n, contact.penetration_m)
+        ft = _friction(p, terms, fn, v - vn * n, contact.penetration_m)
         f = fn * n + ft
     else:
         deformation = DeformationState()
@@ -293,7 +347,7 @@ def render_step(
     out, clamped_again = clamp_force_norm(out, cfg.max_feedback_force_n)
     new_state = RendererState(ramp_state, deformation, z, out, passivity, rejected)
     return new_state, RenderOutput(
-        model=p.model,
+        model=model,
         normal_force_n=fn,
         impulse_n=impulse,
         friction_force_n=ft,
@@ -316,6 +370,10 @@ class HapticRenderer:
     def __init__(self, params: RendererParams) -> None:
         self.params = params
         self.state = RendererState()
+
+    def update_materials(self, materials: dict[str, Material]) -> None:
+        """Takes a changed scene (between ticks)."""
+        self.params = self.params.with_materials(materials)
 
     def step(self, inp: RenderInput) -> RenderOutput:
         """Renders one tick and keeps the new state."""

@@ -40,6 +40,10 @@ class SceneConfig:
     # so the tool is 1.0 and the block carries the pair's coefficient against steel.
     block_material: str = "wood"
     material_set: str = "realistic"
+    # "block": one block of `block_material`; "slabs": a row of slabs of `slab_materials` along
+    # +y in the block's footprint (seed 000's order: wood, silica gel, foam, sponge).
+    preset: str = "block"
+    slab_materials: tuple[str, ...] = ("wood", "silica_gel", "foam", "sponge")
     tool_friction: float = 1.0
     # A soft block is simulated with a linear contact spring: Hertz linearised at this depth.
     soft_contact_depth_m: float = 0.005

@@ -20,6 +20,24 @@ from scene.contact import ContactRecord, contact_from_points
 from scene.materials import Material, get_material, linearised_hertz_stiffness_n_per_m
 from scene.robots import RobotModel, tool_pose
 
+PRESETS = ("block", "slabs")
+
+
+@dataclass(frozen=True)
+class SceneObject:
+    """A box in the world: its pybullet body, material and placement (world frame)."""
+
+    name: str
+    body: int
+    material: Material
+    center_m: tuple[float, float, float]
+    half_extents_m: tuple[float, float, float]
+
+    @property
+    def top_z_m(self) -> float:
+        """Height of the top face."""
+        return self.center_m[2] + self.half_extents_m[2]
+
 
 @dataclass(frozen=True)
 class WorldLayout:
@@ -75,9 +93,19 @@ class PhysicsWorld:
     """
 
     def __init__(self, robot: RobotModel, scene: SceneConfig) -> None:
+        if scene.preset not in PRESETS:
+            raise ValueError(f"scene: preset={scene.preset!r}; use one of {', '.join(PRESETS)}")
         self.robot = robot
         self.scene = scene
         self.layout = layout_for(robot, scene)
+        # Resolve every material before a pybullet client exists: a bad name loses nothing.
+        self._preset_materials = [
+            get_material(name, scene.material_set)
+            for name in (
+                scene.slab_materials if scene.preset == "slabs" else (scene.block_material,)
+            )
+        ]
+        self.objects: dict[str, SceneObject] = {}
         self.client = p.connect(p.DIRECT)
         try:
             self._build()
@@ -94,22 +122,20 @@ class PhysicsWorld:
             deterministicOverlappingPairs=1,
             physicsClientId=c,
         )
-        self.block_material = get_material(scene.block_material, scene.material_set)
         self.body_names: dict[int, str] = {}
         ground = p.createMultiBody(
             0.0, p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c), physicsClientId=c
         )
         self.body_names[ground] = "ground"
         lay = self.layout
-        for name, center, half in (
-            ("table", lay.table_center_m, lay.table_half_extents_m),
-            ("block", lay.block_center_m, lay.block_half_extents_m),
-        ):
-            shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
-            body = p.createMultiBody(0.0, shape, basePosition=center, physicsClientId=c)
-            self.body_names[body] = name
-        self.block_body = next(b for b, n in self.body_names.items() if n == "block")
-        self._apply_material(self.block_body, self.block_material)
+        wood = get_material("wood", scene.material_set)
+        self.add_box("table", lay.table_center_m, lay.table_half_extents_m, wood)
+        if scene.preset == "block":
+            self.add_box(
+                "block", lay.block_center_m, lay.block_half_extents_m, self._preset_materials[0]
+            )
+        else:
+            self._add_slabs()
         self.robot_body = p.loadURDF(
             str(self.robot.urdf_path),
             useFixedBase=True,
@@ -119,6 +145,64 @@ class PhysicsWorld:
         self.body_names[self.robot_body] = self.robot.name
         self._map_robot()
         self.reset(self.robot.home_q_rad)
+
+    def _add_slabs(self) -> None:
+        """Slabs in a row along +y filling the block's footprint, in `slab_materials` order."""
+        lay, n = self.layout, len(self._preset_materials)
+        bx, by, bz = lay.block_half_extents_m
+        cx, cy, cz = lay.block_center_m
+        width = 2.0 * by / n
+        for i, material in enumerate(self._preset_materials):
+            y = cy - by + (i + 0.5) * width
+            self.add_box(f"slab_{i}_{material.name}", (cx, y, cz), (bx, 0.5 * width, bz), material)
+
+    def add_box(
+        self,
+        name: str,
+        center_m: tuple[float, float, float],
+        half_extents_m: tuple[float, float, float],
+        material: Material,
+    ) -> SceneObject:
+        """Adds a static box (between steps, e.g. an obstacle appearing); returns it."""
+        if name in self.objects or name in ("ground", self.robot.name):
+            raise ValueError(f"scene: an object named {name!r} already exists")
+        if len(half_extents_m) != 3 or min(half_extents_m) <= 0:
+            raise ValueError(f"scene: box {name!r} needs 3 half extents > 0, got {half_extents_m}")
+        return self._create_box(name, center_m, half_extents_m, material)
+
+    def _create_box(
+        self,
+        name: str,
+        center_m: tuple[float, float, float],
+        half_extents_m: tuple[float, float, float],
+        material: Material,
+    ) -> SceneObject:
+        c = self.client
+        shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half_extents_m, physicsClientId=c)
+        body = p.createMultiBody(0.0, shape, basePosition=center_m, physicsClientId=c)
+        self.body_names[body] = name
+        obj = SceneObject(name, body, material, tuple(center_m), tuple(half_extents_m))
+        self.objects[name] = obj
+        self._apply_material(body, material)
+        return obj
+
+    def set_material(self, name: str, material: Material) -> None:
+        """Changes an object's material (friction and, for soft ones, contact compliance)."""
+        try:
+            obj = self.objects[name]
+        except KeyError:
+            raise ValueError(
+                f"scene: no object named {name!r}; objects: {', '.join(self.objects)}"
+            ) from None
+        # pybullet cannot turn a compliant contact back into a rigid one, so the body is
+        # rebuilt with the new material (static boxes: cheap, between steps).
+        p.removeBody(obj.body, physicsClientId=self.client)
+        del self.body_names[obj.body]
+        self._create_box(name, obj.center_m, obj.half_extents_m, material)
+
+    def materials(self) -> dict[str, Material]:
+        """Object name -> material, for the renderer."""
+        return {name: obj.material for name, obj in self.objects.items()}
 
     def _apply_material(self, body: int, material: Material) -> None:
         """Friction from the material; a soft one also gets a compliant contact (k, b)."""

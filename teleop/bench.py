@@ -15,7 +15,7 @@ import numpy as np
 from scene.config import RobotConfig
 from scene.robots import RobotModel, load_robot
 from teleop.config import Config
-from teleop.master import WaypointPath, press_slide_path
+from teleop.master.sources import WaypointPath, press_slide_path
 from teleop.runtime import (
     FreeRunStats,
     MonotonicClock,

@@ -6,36 +6,10 @@ from dataclasses import dataclass, field
 
 from haptics.config import HapticsConfig
 from scene.config import RobotConfig, SceneConfig
-
-
-@dataclass(frozen=True)
-class ScriptConfig:
-    """The standard scripted master path: approach, press, slide out and back, retreat.
-
-    The path descends by the scene's clearance plus `press_depth_m`, so the impedance target sits
-    `press_depth_m` inside the block's surface (seed 002 presses 0.005 m).
-    """
-
-    approach_s: float = 1.0
-    press_s: float = 0.5
-    slide_s: float = 1.0
-    retreat_s: float = 0.5
-    press_depth_m: float = 0.005
-    slide_m: tuple[float, float, float] = (0.0, 0.08, 0.0)
-
-
-@dataclass(frozen=True)
-class FilterConfig:
-    """Master motion filter: a sliding average over the last `window` samples (1 = off)."""
-
-    window: int = 5
-
-
-@dataclass(frozen=True)
-class MappingConfig:
-    """Fixed master-to-slave mapping: slave target = tool home + scale * master position."""
-
-    scale: float = 1.0
+from teleop.master.device import MasterConfig
+from teleop.master.filters import FilterConfig
+from teleop.master.mapping import MappingConfig
+from teleop.master.sources import ScriptConfig
 
 
 @dataclass(frozen=True)
@@ -74,9 +48,10 @@ class RuntimeConfig:
 
 @dataclass(frozen=True)
 class TeleopConfig:
-    """Everything `teleop/` owns: master path, filter, mapping, controller, runtime."""
+    """Everything `teleop/` owns: script, master device, filter, mapping, controller, runtime."""
 
     script: ScriptConfig = field(default_factory=ScriptConfig)
+    master: MasterConfig = field(default_factory=MasterConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
     mapping: MappingConfig = field(default_factory=MappingConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)

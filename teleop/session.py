@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,9 +17,17 @@ from scene.robots import RobotModel, load_robot, tool_pose
 from scene.world import PhysicsWorld
 from teleop.config import Config
 from teleop.control import ImpedanceGains, cartesian_impedance
-from teleop.filters import sliding_average_init, sliding_average_step
-from teleop.mapping import FixedMapping, map_to_slave
-from teleop.master import MasterSource, MasterState, apply_feedback, press_slide_path, read_master
+from teleop.events import AddObstacle, Clutch, Event, SetMaterial
+from teleop.master.device import (
+    DeviceState,
+    MasterState,
+    apply_feedback,
+    device_step,
+    read_master,
+)
+from teleop.master.filters import motion_filter
+from teleop.master.mapping import FixedMapping, map_step, mapping_init
+from teleop.master.sources import MasterSource, press_slide_path
 
 STAGE_NAMES: tuple[str, ...] = (
     "read_master",
@@ -37,12 +46,15 @@ class StepSnapshot:
     """What one tick produced; immutable, safe to hand to another thread.
 
     Joint and tool quantities are those the controller saw at the start of the tick; `contact`
-    is read after the physics step.
+    is read after the physics step. Master quantities are in the master frame (world-aligned,
+    origin at the workspace centre).
     """
 
     step: int
     t_s: float
-    master_target_m: np.ndarray
+    raw_target_m: np.ndarray  # what the source gave (may be non-finite: it is then refused)
+    master_target_m: np.ndarray  # the last valid operator target
+    handle_m: np.ndarray  # the device handle (= target for a kinematic master)
     filtered_target_m: np.ndarray
     slave_target_world_m: np.ndarray
     q_rad: np.ndarray
@@ -55,8 +67,18 @@ class StepSnapshot:
     master_velocity_m_s: np.ndarray
     feedback_force_n: np.ndarray
     feedback_clamped: bool
+    clutched: bool
     rejected_targets: int
     torque_saturations: int
+    events: tuple[Event, ...] = ()
+
+
+def _raw_array(raw: object) -> np.ndarray:
+    """The source's raw target as floats for the record (NaN where it was not even numeric)."""
+    try:
+        return np.array(raw, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        return np.full(3, np.nan)
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -82,31 +104,39 @@ class Session:
         self.config = config
         self.robot = robot if robot is not None else load_robot(config.robot)
         self.dt_s = config.scene.dt_s
+        teleop = config.teleop
         # Everything that can refuse the configuration runs before the pybullet client exists.
-        self._gains = ImpedanceGains.from_config(config.teleop.controller)
-        self._filter = sliding_average_init(config.teleop.filter.window)
-        material = get_material(config.scene.block_material, config.scene.material_set)
-        self.renderer = HapticRenderer(
-            RendererParams.build(
-                config.haptics,
-                material,
-                self.robot.tool_radius_m,
-                self.dt_s,
-                config.scene.soft_contact_depth_m,
-            )
-        )
-        self._previous_master_m: np.ndarray | None = None
-        self.source = source or press_slide_path(config.teleop.script, config.scene.clearance_m)
+        self._gains = ImpedanceGains.from_config(teleop.controller)
+        self._filter_fns, self._filter = motion_filter(teleop.filter, self.dt_s)
+        get_material(config.scene.block_material, config.scene.material_set)
+        self.source = source or press_slide_path(teleop.script, config.scene.clearance_m)
         self._data = self.robot.model.createData()
         self._master = MasterState(target_m=np.zeros(3))
+        self._device = DeviceState()
+        self._previous_target_m: np.ndarray | None = None
+        self._mapping_state = mapping_init()
         # The mapping anchors the master origin at the tool's home pose.
         T_world_home = tool_pose(self.robot, self.robot.home_q_rad)
         self.mapping = FixedMapping(
             anchor_world_m=T_world_home.translation.copy(),
             R_world_tool=T_world_home.rotation.copy(),
-            scale=config.teleop.mapping.scale,
         )
         self.world = PhysicsWorld(self.robot, config.scene)
+        try:
+            self.renderer = HapticRenderer(
+                RendererParams.build(
+                    config.haptics,
+                    self.world.materials(),
+                    self.robot.tool_radius_m,
+                    self.dt_s,
+                    config.scene.soft_contact_depth_m,
+                )
+            )
+        except Exception:
+            self.world.close()
+            raise
+        self._pending: deque[Event] = deque()
+        self._clutch = False
         self.step_index = 0
         self.torque_saturations = 0
         # Per-stage cost of the last tick, in ns; the runners copy it out after each step.
@@ -116,6 +146,36 @@ class Session:
     def t_s(self) -> float:
         """Simulated time at the start of the next tick (step count times the fixed step)."""
         return self.step_index * self.dt_s
+
+    def command(self, event: Event) -> None:
+        """Records intent (clutch, material change, obstacle); the next tick applies it."""
+        self._pending.append(event)
+
+    def _apply_events(self) -> tuple[Event, ...]:
+        """Applies queued events at the start of a tick; a bad one raises, naming it."""
+        if not self._pending:
+            return ()
+        applied = []
+        scene_changed = False
+        while self._pending:
+            event = self._pending.popleft()
+            if isinstance(event, Clutch):
+                self._clutch = event.engaged
+            elif isinstance(event, SetMaterial):
+                material = get_material(event.material, self.config.scene.material_set)
+                self.world.set_material(event.object, material)
+                scene_changed = True
+            elif isinstance(event, AddObstacle):
+                material = get_material(event.material, self.config.scene.material_set)
+                half = tuple(0.5 * s for s in event.size_m)
+                self.world.add_box(event.name, event.center_m, half, material)
+                scene_changed = True
+            else:
+                raise ValueError(f"session: unknown event {event!r}")
+            applied.append(event)
+        if scene_changed:
+            self.renderer.update_materials(self.world.materials())
+        return tuple(applied)
 
     def step(self, dt_s: float) -> StepSnapshot:
         """Runs one tick of the loop body.
@@ -132,48 +192,73 @@ class Session:
         clock = time.perf_counter_ns
         stage = self.stage_ns
         t_s = self.t_s
+        dt = self.dt_s
         t0 = clock()
-        # 1. read the master (non-finite targets are refused and the last valid one held)
-        master = read_master(self._master, self.source.target_m(t_s))
+        events = self._apply_events()
+        # 1. read the master: the operator's target (non-finite ones refused, the last valid one
+        #    held), then the device handle pulled toward it and pushed by last tick's feedback
+        raw = self.source.target_m(t_s)
+        master = read_master(self._master, raw)
+        previous = self._previous_target_m
+        target_velocity = np.zeros(3) if previous is None else (master.target_m - previous) / dt
+        self._previous_target_m = master.target_m
+        self._device = device_step(
+            self._device,
+            self.config.teleop.master,
+            master.target_m,
+            target_velocity,
+            master.feedback_force_n,
+            dt,
+        )
+        handle = self._device.position_m
         t1 = clock()
         # 2. filter master motion
-        self._filter, filtered = sliding_average_step(self._filter, master.target_m)
+        self._filter, filtered = self._filter_fns[1](
+            self._filter, handle, self.config.teleop.filter, dt
+        )
         t2 = clock()
-        # 3. map master -> slave target
-        target = map_to_slave(self.mapping, filtered)
+        # 3. map master -> slave target (scale, clutch, offset, box, speed limits)
+        self._mapping_state, target = map_step(
+            self._mapping_state,
+            self.mapping,
+            self.config.teleop.mapping,
+            filtered,
+            self._clutch,
+            dt,
+        )
         t3 = clock()
         # 4. slave controller -> joint torques (the dynamics terms are shared with the renderer)
         q, qd = self.world.joint_state()
         dyn = slave_dynamics(self.robot, self._data, q, qd)
         control = cartesian_impedance(
-            self.robot, dyn, target, self.mapping.R_world_tool, self._gains, self.dt_s
+            self.robot, dyn, target, self.mapping.R_world_tool, self._gains, dt
         )
         self.world.apply_torques(control.tau_nm)
         t4 = clock()
         # 5. physics step
         self.world.step()
         t5 = clock()
-        # 6. contact force (pybullet's rigid contact, normal and friction)
+        # 6. contact (pybullet's: points, normal, penetration, forces)
         contact = self.world.contact()
         t6 = clock()
         # 7. contact force model, friction and feedback shaping
-        previous = self._previous_master_m if self._previous_master_m is not None else filtered
-        master_velocity = (filtered - previous) / self.dt_s
-        self._previous_master_m = filtered
+        master_velocity = self._device.velocity_m_s
         render = self.renderer.step(
             RenderInput(dyn, control.tau_task_nm, contact, master_velocity, t_s)
         )
         fb = render.feedback_force_n
         t7 = clock()
-        # 8. apply to the master, publish the snapshot
+        # 8. apply to the master (the device feels it next tick), publish the snapshot
         self._master = apply_feedback(master, fb)
         self.torque_saturations += control.saturated_joints
         snapshot = StepSnapshot(
             step=self.step_index,
             t_s=t_s,
+            raw_target_m=_frozen(_raw_array(raw)),
             master_target_m=_frozen(master.target_m.copy()),
-            filtered_target_m=_frozen(filtered),
-            slave_target_world_m=_frozen(target),
+            handle_m=_frozen(handle.copy()),
+            filtered_target_m=_frozen(np.array(filtered, dtype=float)),
+            slave_target_world_m=_frozen(target.copy()),
             q_rad=_frozen(q),
             qd_rad_s=_frozen(qd),
             tau_nm=_frozen(control.tau_nm),
@@ -181,11 +266,13 @@ class Session:
             tool_velocity_world_m_s=_frozen(dyn.v_world_tool[:3]),
             contact=contact,
             render=render,
-            master_velocity_m_s=_frozen(master_velocity),
+            master_velocity_m_s=_frozen(master_velocity.copy()),
             feedback_force_n=_frozen(np.array(fb, dtype=float)),
             feedback_clamped=render.clamped,
+            clutched=self._clutch,
             rejected_targets=master.rejected_targets,
             torque_saturations=self.torque_saturations,
+            events=events,
         )
         self.step_index += 1
         t8 = clock()

@@ -9,9 +9,9 @@ from hypothesis import strategies as st
 
 from haptics.feedback import clamp_force_norm
 from teleop.config import ScriptConfig
-from teleop.filters import sliding_average_init, sliding_average_step
-from teleop.mapping import FixedMapping, map_to_slave
-from teleop.master import MasterState, WaypointPath, press_slide_path, read_master
+from teleop.master.device import MasterState, read_master
+from teleop.master.filters import sliding_average_init, sliding_average_step
+from teleop.master.sources import WaypointPath, press_slide_path
 
 finite = st.floats(-1e3, 1e3, allow_nan=False)
 
@@ -82,13 +82,6 @@ def test_sliding_average_delays_a_ramp_by_half_its_window() -> None:
 def test_sliding_average_rejects_an_empty_window() -> None:
     with pytest.raises(ValueError, match="window"):
         sliding_average_init(0)
-
-
-def test_fixed_mapping_scales_about_the_anchor() -> None:
-    mapping = FixedMapping(np.array([0.3, 0.0, 0.5]), np.eye(3), scale=2.0)
-    np.testing.assert_allclose(
-        map_to_slave(mapping, np.array([0.01, -0.02, 0.0])), [0.32, -0.04, 0.5]
-    )
 
 
 @given(st.tuples(finite, finite, finite), st.floats(0.1, 50.0))

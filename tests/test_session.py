@@ -11,7 +11,7 @@ from scene.config import RobotConfig
 from scene.materials import get_material
 from scene.robots import RobotModel
 from teleop.config import Config
-from teleop.master import press_slide_path
+from teleop.master.sources import press_slide_path
 from teleop.runtime import run_deterministic
 from teleop.session import Session, StepSnapshot
 

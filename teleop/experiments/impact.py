@@ -21,7 +21,7 @@ from haptics.config import HapticsConfig
 from scene.config import RobotConfig
 from scene.robots import load_robot
 from teleop.config import Config
-from teleop.master import WaypointPath
+from teleop.master.sources import WaypointPath
 from teleop.runtime import run_deterministic
 from teleop.session import Session, StepSnapshot
 

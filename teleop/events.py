@@ -1,0 +1,64 @@
+"""Commands to a running session: the UI, a script or a replay records intent; the tick applies it.
+
+Each event is a small frozen dataclass with a `kind`; `EVENT_KINDS` maps the kind to its class
+(the scripted-session format and the recordings use the same names and fields).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Clutch:
+    """Hold (engaged=True) or release the clutch (indexing)."""
+
+    engaged: bool
+    kind: str = "clutch"
+
+
+@dataclass(frozen=True)
+class SetMaterial:
+    """Change the material of a scene object."""
+
+    object: str
+    material: str
+    kind: str = "material"
+
+
+@dataclass(frozen=True)
+class AddObstacle:
+    """An obstacle appears: a box of `material`, centre and size in metres (world frame)."""
+
+    name: str
+    center_m: tuple[float, float, float]
+    size_m: tuple[float, float, float]
+    material: str = "steel"
+    kind: str = "obstacle"
+
+
+Event = Clutch | SetMaterial | AddObstacle
+EVENT_KINDS: dict[str, type] = {"clutch": Clutch, "material": SetMaterial, "obstacle": AddObstacle}
+
+
+def event_to_dict(event: Event) -> dict[str, Any]:
+    """A JSON-ready dict of the event (lists for tuples)."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(event).items()}
+
+
+def event_from_dict(data: dict[str, Any]) -> Event:
+    """Builds an event from its dict, naming an unknown kind or field."""
+    kind = data.get("kind")
+    cls = EVENT_KINDS.get(kind)  # type: ignore[arg-type]
+    if cls is None:
+        raise ValueError(f"event: unknown kind {kind!r}; use one of {', '.join(EVENT_KINDS)}")
+    names = {f.name for f in fields(cls)}
+    unknown = set(data) - names
+    if unknown:
+        raise ValueError(f"event {kind!r}: unknown field(s) {', '.join(sorted(unknown))}")
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items() if k != "kind"}
+    try:
+        return cls(**values)
+    except TypeError as err:
+        raise ValueError(f"event {kind!r}: {err}") from err

@@ -1,0 +1,120 @@
+"""Master-to-slave mapping: scaling, clutch (indexing), offset, workspace box, speed limits."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class MappingConfig:
+    """How the master's handle maps to the slave's tool target.
+
+    Args:
+        scale: master-to-slave position scale.
+        workspace_offset_m: added to the slave target (shifts the slave's workspace).
+        slave_box_half_m: the slave target stays within this box around the tool's home pose.
+        max_speed_m_s: the slave target's speed limit (0 = none).
+        max_accel_m_s2: the slave target's acceleration limit (0 = none).
+    """
+
+    scale: float = 1.0
+    workspace_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    slave_box_half_m: tuple[float, float, float] = (0.25, 0.25, 0.25)
+    max_speed_m_s: float = 1.0
+    max_accel_m_s2: float = 50.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.scale) and self.scale > 0):
+            raise ValueError(f"mapping: scale must be > 0, got {self.scale}")
+        if min(self.slave_box_half_m) <= 0:
+            raise ValueError(f"mapping: slave_box_half_m must be > 0, got {self.slave_box_half_m}")
+        if self.max_speed_m_s < 0 or self.max_accel_m_s2 < 0:
+            raise ValueError("mapping: max_speed_m_s and max_accel_m_s2 must be >= 0")
+
+
+@dataclass(frozen=True)
+class FixedMapping:
+    """Where the mapping is anchored: the tool's home pose.
+
+    Attributes:
+        anchor_world_m: (3,) slave tool position for the master at its origin.
+        R_world_tool: (3, 3) the tool orientation the slave holds.
+    """
+
+    anchor_world_m: np.ndarray
+    R_world_tool: np.ndarray
+
+
+@dataclass(frozen=True)
+class MappingState:
+    """Attributes:
+    offset_m: accumulated indexing offset (what clutching has shifted).
+    target_m: (3,) the last slave target, None before the first tick.
+    velocity_m_s: (3,) its last velocity.
+    clutched: whether the clutch was held last tick.
+    master_at_clutch_m: the master position when the clutch was pressed.
+    """
+
+    offset_m: np.ndarray
+    target_m: np.ndarray | None = None
+    velocity_m_s: np.ndarray | None = None
+    clutched: bool = False
+    master_at_clutch_m: np.ndarray | None = None
+
+
+def mapping_init() -> MappingState:
+    """A mapping with no indexing offset yet."""
+    return MappingState(offset_m=np.zeros(3))
+
+
+def map_step(
+    state: MappingState,
+    anchor: FixedMapping,
+    config: MappingConfig,
+    master_m: np.ndarray,
+    clutch: bool,
+    dt_s: float,
+) -> tuple[MappingState, np.ndarray]:
+    """One tick of the mapping: returns (new state, (3,) slave target in the world frame).
+
+    While the clutch is held the slave target stays put; on release the master's motion during
+    the hold becomes an offset, so the slave resumes from where it stopped (indexing). The raw
+    target is then clipped to the slave's box and rate-limited (speed, then acceleration).
+    """
+    offset = state.offset_m
+    if clutch:
+        held_at = state.master_at_clutch_m if state.clutched else master_m
+        if state.target_m is not None:
+            return MappingState(offset, state.target_m, np.zeros(3), True, held_at), state.target_m
+        clutch = False  # nothing to hold yet: the first tick maps normally
+    elif state.clutched and state.master_at_clutch_m is not None:
+        offset = offset - config.scale * (master_m - state.master_at_clutch_m)
+    raw = (
+        anchor.anchor_world_m
+        + np.asarray(config.workspace_offset_m)
+        + offset
+        + (config.scale * master_m)
+    )
+    lo = anchor.anchor_world_m - np.asarray(config.slave_box_half_m)
+    hi = anchor.anchor_world_m + np.asarray(config.slave_box_half_m)
+    target = np.clip(raw, lo, hi)
+    velocity = np.zeros(3)
+    if state.target_m is not None:
+        velocity = (target - state.target_m) / dt_s
+        velocity = _limit(velocity, config.max_speed_m_s)
+        if state.velocity_m_s is not None and config.max_accel_m_s2 > 0:
+            dv = _limit(velocity - state.velocity_m_s, config.max_accel_m_s2 * dt_s)
+            velocity = state.velocity_m_s + dv
+        target = state.target_m + velocity * dt_s
+    return MappingState(offset, target, velocity, False, None), target
+
+
+def _limit(v: np.ndarray, max_norm: float) -> np.ndarray:
+    """`v` scaled down to `max_norm` (0 = no limit)."""
+    if max_norm <= 0:
+        return v
+    n = math.sqrt(float(v @ v))
+    return v if n <= max_norm else v * (max_norm / n)
