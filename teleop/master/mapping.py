@@ -17,14 +17,15 @@ class MappingConfig:
         workspace_offset_m: added to the slave target (shifts the slave's workspace).
         slave_box_half_m: the slave target stays within this box around the tool's home pose.
         max_speed_m_s: the slave target's speed limit (0 = none).
-        max_accel_m_s2: the slave target's acceleration limit (0 = none).
+        max_accel_m_s2: the slave target's acceleration limit (0 = none, the default: a limit
+            a overshoots a stop from speed v by v^2 / (2 a)).
     """
 
     scale: float = 1.0
     workspace_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     slave_box_half_m: tuple[float, float, float] = (0.25, 0.25, 0.25)
     max_speed_m_s: float = 1.0
-    max_accel_m_s2: float = 50.0
+    max_accel_m_s2: float = 0.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.scale) and self.scale > 0):
