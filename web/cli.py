@@ -91,6 +91,33 @@ def _parser() -> argparse.ArgumentParser:
         help="impact: approach speeds in m/s (default 0.05 0.1 0.2)",
     )
     _add_json(experiment)
+
+    run = sub.add_parser(
+        "run",
+        help="run a scripted session headless (deterministic), optionally recording it",
+        description="Runs a scripted session (TOML; see scenarios/ and the README) headless.",
+    )
+    run.add_argument("script", help="the script file (.toml)")
+    run.add_argument("--record", metavar="FILE", help="record the session to FILE (.mcap)")
+    _add_json(run)
+
+    replay = sub.add_parser(
+        "replay",
+        help="re-run a recording and compare its forces and joint positions",
+        description=(
+            "Re-runs a recorded session deterministically and reports the max and RMS deviation "
+            "of the contact force, feedback force and joint positions from the recording. Exits "
+            "with status 1 when a deviation exceeds the tolerance."
+        ),
+    )
+    replay.add_argument("file", help="the recording (.mcap)")
+    replay.add_argument(
+        "--tolerance",
+        type=float,
+        default=1e-9,
+        help="largest accepted deviation, in N and rad alike (default 1e-9; 0 = bit for bit)",
+    )
+    _add_json(replay)
     return parser
 
 
@@ -167,6 +194,31 @@ def _experiment_table(result: dict[str, Any]) -> str:
     return "\n".join(rows)
 
 
+def _run_table(r: dict[str, Any]) -> str:
+    lines = [
+        f"ran {r['script']!r} on the {r['robot']}: {r['steps']} steps in {r['wall_s']:.2f} s",
+        f"  in contact {100 * r['contact_share']:.0f} %, max normal force "
+        f"{r['max_normal_force_n']:.2f} N, rejected targets {r['rejected_targets']}",
+    ]
+    if r["record"]:
+        lines.append(f"  recorded to {r['record']}")
+    return "\n".join(lines)
+
+
+def _replay_table(r: dict[str, Any]) -> str:
+    lines = [
+        f"replay {r['file']}: {r['steps']} steps" + (" (truncated file)" if r["truncated"] else "")
+    ]
+    for name, d in r["deviation"].items():
+        lines.append(f"  {name:<18} max {d['max']:.3e}   rms {d['rms']:.3e}")
+    verdict = "OK" if r["ok"] else "DEVIATES"
+    lines.append(
+        f"  {verdict} (tolerance {r['tolerance']:g}); "
+        f"{'same' if r['same_packages'] else 'different'} package versions as recorded"
+    )
+    return "\n".join(lines)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `telehaptics` console script.
 
@@ -179,9 +231,26 @@ def main(argv: Sequence[str] | None = None) -> int:
             from teleop.bench import bench_table
 
             result, table = _bench(args), bench_table
-        else:
+        elif args.command == "experiment":
             result, table = _experiment(args), _experiment_table
+        elif args.command == "run":
+            from pathlib import Path
+
+            from teleop.scripted import load_script, run_script
+
+            result = run_script(
+                load_script(args.script), Path(args.record) if args.record else None
+            )
+            table = _run_table
+        else:
+            from teleop.scripted import replay_file
+
+            if not args.tolerance >= 0:
+                raise ValueError(f"replay: --tolerance must be >= 0, got {args.tolerance}")
+            result, table = replay_file(args.file, args.tolerance), _replay_table
         print(json.dumps(result) if args.json else table(result))
+        if args.command == "replay" and not result["ok"]:
+            return 1
     except _EXPECTED_ERRORS as err:
         if args.json:
             print(json.dumps({"error": str(err), "type": type(err).__name__}))

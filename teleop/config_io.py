@@ -1,0 +1,102 @@
+"""`Config` to and from plain data (JSON, TOML), with errors that name the bad key."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from typing import Any
+
+from teleop.config import Config
+
+
+def config_to_dict(config: Any) -> dict[str, Any]:
+    """Nested dict of a config dataclass (tuples become lists)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if dataclasses.is_dataclass(value):
+            out[f.name] = config_to_dict(value)
+        elif isinstance(value, tuple):
+            out[f.name] = list(value)
+        else:
+            out[f.name] = value
+    return out
+
+
+def config_from_dict(data: dict[str, Any], cls: type = Config, where: str = "config") -> Any:
+    """Builds `cls` from a nested dict; unknown keys and wrong types raise, naming the key path.
+
+    Missing keys take the defaults, so an older file still loads when a field is added.
+    """
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: expected a table of settings, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ValueError(f"{where}: unknown setting(s) {', '.join(unknown)}")
+    values = {}
+    for name, raw in data.items():
+        values[name] = _coerce(raw, hints[name], f"{where}.{name}")
+    try:
+        return cls(**values)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{where}: {err}") from err
+
+
+def _coerce(raw: Any, hint: Any, where: str) -> Any:
+    """Converts `raw` to the annotated type, or raises naming `where`."""
+    if dataclasses.is_dataclass(hint):
+        return config_from_dict(raw, hint, where)
+    origin = typing.get_origin(hint)
+    if origin in (types.UnionType, typing.Union):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if raw is None:
+            return None
+        return _coerce(raw, args[0], where)
+    if origin is tuple:
+        if not isinstance(raw, list | tuple):
+            raise ValueError(f"{where}: expected a list, got {raw!r}")
+        args = typing.get_args(hint)
+        item = args[0]
+        fixed_length = len(args) != 2 or args[1] is not Ellipsis
+        if fixed_length and len(raw) != len(args):
+            raise ValueError(f"{where}: expected {len(args)} values, got {len(raw)}")
+        return tuple(_coerce(x, item, f"{where}[{i}]") for i, x in enumerate(raw))
+    if hint is bool:
+        if not isinstance(raw, bool):
+            raise ValueError(f"{where}: expected true or false, got {raw!r}")
+        return raw
+    if hint is int:
+        if isinstance(raw, bool) or not isinstance(raw, int):
+            raise ValueError(f"{where}: expected an integer, got {raw!r}")
+        return raw
+    if hint is float:
+        if isinstance(raw, bool) or not isinstance(raw, int | float):
+            raise ValueError(f"{where}: expected a number, got {raw!r}")
+        if not math.isfinite(raw):
+            raise ValueError(f"{where}: expected a finite number, got {raw!r}")
+        return float(raw)
+    if hint is str:
+        if not isinstance(raw, str):
+            raise ValueError(f"{where}: expected text, got {raw!r}")
+        return raw
+    return raw
+
+
+def apply_overrides(config: Config, overrides: dict[str, Any], where: str = "settings") -> Config:
+    """Returns `config` with dotted-path overrides applied ("haptics.ramp_t0_s" = 0.05)."""
+    data = config_to_dict(config)
+    for dotted, value in overrides.items():
+        node = data
+        parts = dotted.split(".")
+        for part in parts[:-1]:
+            if not isinstance(node.get(part), dict):
+                raise ValueError(f"{where}: unknown setting {dotted!r}")
+            node = node[part]
+        if parts[-1] not in node or isinstance(node[parts[-1]], dict):
+            raise ValueError(f"{where}: unknown setting {dotted!r}")
+        node[parts[-1]] = value
+    return config_from_dict(data, Config, where)

@@ -1,0 +1,275 @@
+"""Record a session to an MCAP file and read it back, validated.
+
+MCAP is the robotics ecosystem's log format (Foxglove opens it; ROS 2 bags use it). A recording
+holds a `telehaptics` metadata record (schema version, the full config, provenance, package
+versions) written first and at once, then one JSON message per tick on `/telehaptics/tick` and
+one per event on `/telehaptics/event`. Messages are JSON so Foxglove can plot them as they are.
+
+Crash safety: chunks are small (~0.3 s of ticks) and the file is flushed every 0.5 s, so a
+process killed with SIGKILL loses at most the last second; the reader takes a file without its
+summary (or cut mid-record) and reports it as truncated, keeping every complete tick.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from mcap.records import Channel, Message, Metadata
+from mcap.stream_reader import StreamReader
+from mcap.writer import Writer
+
+from teleop.config import Config
+from teleop.config_io import config_from_dict, config_to_dict
+from teleop.events import Event, event_from_dict, event_to_dict
+from teleop.session import StepSnapshot
+
+SCHEMA_VERSION = 1
+TICK_TOPIC = "/telehaptics/tick"
+EVENT_TOPIC = "/telehaptics/event"
+_CHUNK_BYTES = 200_000
+_FLUSH_EVERY_TICKS = 500
+_VERSIONED_PACKAGES = ("numpy", "pybullet", "pin", "scipy")
+
+_TICK_SCHEMA = {
+    "type": "object",
+    "title": "telehaptics.Tick",
+    "properties": {
+        "step": {"type": "integer"},
+        "t_s": {"type": "number"},
+        "raw_target_m": {"type": "array"},
+        "q_rad": {"type": "array"},
+        "contact_force_n": {"type": "array"},
+        "rendered_force_n": {"type": "array"},
+        "feedback_force_n": {"type": "array"},
+        "normal_force_n": {"type": "number"},
+        "ramp": {"type": "number"},
+        "handle_m": {"type": "array"},
+        "filtered_m": {"type": "array"},
+        "clutched": {"type": "boolean"},
+        "in_contact": {"type": "boolean"},
+    },
+}
+_EVENT_SCHEMA = {"type": "object", "title": "telehaptics.Event"}
+
+
+class RecordingError(ValueError):
+    """A recording that cannot be read: the message names the file and what is wrong."""
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages whose arithmetic a bit-for-bit replay depends on."""
+    out = {}
+    for name in _VERSIONED_PACKAGES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "missing"
+    return out
+
+
+def _floats(a: np.ndarray) -> list[float | None]:
+    """A JSON list; non-finite entries become null (a replay reads them back as NaN)."""
+    return [x if math.isfinite(x) else None for x in np.asarray(a, dtype=float).tolist()]
+
+
+def tick_record(s: StepSnapshot) -> dict[str, Any]:
+    """What a recording keeps of one tick (inputs for the replay, outputs to compare)."""
+    return {
+        "step": s.step,
+        "t_s": s.t_s,
+        "raw_target_m": _floats(s.raw_target_m),
+        "q_rad": s.q_rad.tolist(),
+        "contact_force_n": s.contact.force_world_n.tolist(),
+        "rendered_force_n": np.asarray(s.render.contact_force_n).tolist(),
+        "feedback_force_n": s.feedback_force_n.tolist(),
+        "normal_force_n": s.render.normal_force_n,
+        "ramp": s.render.ramp,
+        "handle_m": s.handle_m.tolist(),
+        "filtered_m": s.filtered_target_m.tolist(),
+        "clutched": s.clutched,
+        "in_contact": s.contact.in_contact,
+    }
+
+
+class Recorder:
+    """Writes a session to an MCAP file as it runs.
+
+    Args:
+        path: the file to create (its folder is created when missing).
+        config: the session's configuration (stored whole, for the replay).
+        provenance: anything else worth keeping (script name and text, command line).
+    """
+
+    def __init__(self, path: str | Path, config: Config, provenance: dict[str, Any]) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._writer = Writer(self._file, chunk_size=_CHUNK_BYTES)
+        self._writer.start(profile="", library="telehaptics")
+        header = {
+            "schema_version": SCHEMA_VERSION,
+            "config": config_to_dict(config),
+            "provenance": provenance,
+            "packages": package_versions(),
+        }
+        self._writer.add_metadata("telehaptics", {"header": json.dumps(header)})
+        self._file.flush()  # the header reaches the disk before the first tick
+        tick_schema = self._writer.register_schema(
+            "telehaptics.Tick", "jsonschema", json.dumps(_TICK_SCHEMA).encode()
+        )
+        event_schema = self._writer.register_schema(
+            "telehaptics.Event", "jsonschema", json.dumps(_EVENT_SCHEMA).encode()
+        )
+        self._tick_channel = self._writer.register_channel(TICK_TOPIC, "json", tick_schema)
+        self._event_channel = self._writer.register_channel(EVENT_TOPIC, "json", event_schema)
+        self.ticks = 0
+        self._closed = False
+
+    def write(self, snapshot: StepSnapshot) -> None:
+        """Appends one tick (and the events applied at it)."""
+        time_ns = round(snapshot.t_s * 1e9)
+        for event in snapshot.events:
+            data = {"step": snapshot.step, **event_to_dict(event)}
+            self._writer.add_message(
+                self._event_channel, time_ns, json.dumps(data).encode(), time_ns
+            )
+        self._writer.add_message(
+            self._tick_channel,
+            time_ns,
+            json.dumps(tick_record(snapshot)).encode(),
+            time_ns,
+            sequence=snapshot.step,
+        )
+        self.ticks += 1
+        if self.ticks % _FLUSH_EVERY_TICKS == 0:
+            self._file.flush()
+
+    def close(self) -> None:
+        """Writes the summary and closes the file (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            self._writer.finish()
+            self._file.close()
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@dataclass(frozen=True)
+class Recording:
+    """A recording read back.
+
+    Attributes:
+        path: the file.
+        header: the metadata record (schema version, config, provenance, packages).
+        config: the session's configuration.
+        ticks: the per-tick records, in step order.
+        events: (step, event) pairs.
+        truncated: whether the file ended early (a killed session); the ticks read are kept.
+    """
+
+    path: Path
+    header: dict[str, Any]
+    config: Config
+    ticks: list[dict[str, Any]]
+    events: list[tuple[int, Event]]
+    truncated: bool
+
+    def array(self, key: str) -> np.ndarray:
+        """A per-tick field as an array (null entries become NaN)."""
+        return np.array(
+            [[np.nan if x is None else x for x in np.atleast_1d(t[key])] for t in self.ticks],
+            dtype=float,
+        )
+
+
+def read_recording(path: str | Path) -> Recording:
+    """Reads and validates a recording.
+
+    Raises:
+        RecordingError: the file is missing, not MCAP, has no telehaptics header, has an unknown
+            schema version, or holds a malformed message; the message names file and problem.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise RecordingError(f"recording {path}: no such file")
+    header: dict[str, Any] | None = None
+    channels: dict[int, str] = {}
+    ticks: list[dict[str, Any]] = []
+    events: list[tuple[int, Event]] = []
+    truncated = False
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, validate_crcs=True).records:
+                if isinstance(record, Metadata) and record.name == "telehaptics":
+                    header = _parse_header(path, record.metadata.get("header", ""))
+                elif isinstance(record, Channel):
+                    channels[record.id] = record.topic
+                elif isinstance(record, Message):
+                    _take_message(path, channels.get(record.channel_id), record.data, ticks, events)
+        except RecordingError:
+            raise
+        except Exception as err:  # zstd, struct and mcap each raise their own kind
+            # A file cut mid-record (the writer was killed): keep what was complete.
+            if header is None and not ticks:
+                raise RecordingError(
+                    f"recording {path}: not a readable MCAP file ({type(err).__name__}: {err})"
+                ) from err
+            truncated = True
+    if header is None:
+        raise RecordingError(f"recording {path}: no telehaptics header (not a telehaptics file)")
+    steps = [t["step"] for t in ticks]
+    if steps != list(range(len(steps))):
+        raise RecordingError(f"recording {path}: ticks are not consecutive from step 0")
+    try:
+        config = config_from_dict(header["config"])
+    except (KeyError, ValueError) as err:
+        raise RecordingError(f"recording {path}: bad config in header: {err}") from err
+    return Recording(path, header, config, ticks, events, truncated)
+
+
+def _parse_header(path: Path, text: str) -> dict[str, Any]:
+    try:
+        header = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise RecordingError(f"recording {path}: header is not JSON ({err})") from err
+    version = header.get("schema_version") if isinstance(header, dict) else None
+    if version != SCHEMA_VERSION:
+        raise RecordingError(
+            f"recording {path}: unknown schema version {version!r} (this build reads "
+            f"{SCHEMA_VERSION})"
+        )
+    return header
+
+
+def _take_message(path: Path, topic: str | None, data: bytes, ticks: list, events: list) -> None:
+    try:
+        msg = json.loads(data)
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise RecordingError(f"recording {path}: a {topic} message is not JSON ({err})") from err
+    if topic == TICK_TOPIC:
+        missing = [
+            k
+            for k in ("step", "raw_target_m", "q_rad", "contact_force_n", "feedback_force_n")
+            if k not in msg
+        ]
+        if missing:
+            raise RecordingError(f"recording {path}: tick message lacks {', '.join(missing)}")
+        ticks.append(msg)
+    elif topic == EVENT_TOPIC:
+        step = msg.pop("step", None)
+        if not isinstance(step, int):
+            raise RecordingError(f"recording {path}: event message without a step")
+        try:
+            events.append((step, event_from_dict(msg)))
+        except ValueError as err:
+            raise RecordingError(f"recording {path}: {err}") from err
