@@ -53,6 +53,8 @@ _TICK_SCHEMA = {
         "filtered_m": {"type": "array"},
         "clutched": {"type": "boolean"},
         "in_contact": {"type": "boolean"},
+        "contact_body": {"type": "string"},
+        "model": {"type": "string"},
     },
 }
 _EVENT_SCHEMA = {"type": "object", "title": "telehaptics.Event"}
@@ -94,6 +96,8 @@ def tick_record(s: StepSnapshot) -> dict[str, Any]:
         "filtered_m": s.filtered_target_m.tolist(),
         "clutched": s.clutched,
         "in_contact": s.contact.in_contact,
+        "contact_body": s.contact.body,
+        "model": s.render.model,
     }
 
 

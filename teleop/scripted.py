@@ -128,7 +128,10 @@ def load_script(path: str | Path) -> Script:
         config = apply_overrides(Config(), doc.get("settings", {}), f"{where} [settings]")
         robot_spec(config.robot.name)
     except ValueError as err:
-        raise ScriptError(str(err)) from err
+        text_err = str(err)
+        raise ScriptError(
+            text_err if text_err.startswith(where) else f"{where}: {text_err}"
+        ) from err
     master_path = _parse_path(where, doc.get("path"))
     jitter = _parse_jitter(where, doc["jitter"]) if "jitter" in doc else None
     events = tuple(_parse_event(where, i, e) for i, e in enumerate(doc.get("event", [])))

@@ -64,6 +64,12 @@ def _parser() -> argparse.ArgumentParser:
         help="run the paced loop at SCHED_FIFO priority (needs root or CAP_SYS_NICE; falls "
         "back to normal priority with a warning)",
     )
+    bench.add_argument(
+        "--filters",
+        action="store_true",
+        help="instead: each motion filter on the standard tremor signal (jitter removed, delay, "
+        "the rigid-contact force jitter it leaves)",
+    )
     _add_json(bench)
 
     experiment = sub.add_parser(
@@ -227,7 +233,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     args = _parser().parse_args(argv)
     try:
-        if args.command == "bench":
+        if args.command == "bench" and args.filters:
+            from teleop.bench_filters import filter_table, run_filter_bench
+
+            robot_spec(args.robot)
+            result, table = run_filter_bench(args.robot), filter_table
+        elif args.command == "bench":
             from teleop.bench import bench_table
 
             result, table = _bench(args), bench_table
