@@ -107,7 +107,7 @@ class Session:
         teleop = config.teleop
         # Everything that can refuse the configuration runs before the pybullet client exists.
         self._gains = ImpedanceGains.from_config(teleop.controller)
-        self._filter_fns, self._filter = motion_filter(teleop.filter, self.dt_s)
+        (_, self._filter_step), self._filter = motion_filter(teleop.filter, self.dt_s)
         get_material(config.scene.block_material, config.scene.material_set)
         self.source = source or press_slide_path(teleop.script, config.scene.clearance_m)
         self._data = self.robot.model.createData()
@@ -213,7 +213,7 @@ class Session:
         handle = self._device.position_m
         t1 = clock()
         # 2. filter master motion
-        self._filter, filtered = self._filter_fns[1](
+        self._filter, filtered = self._filter_step(
             self._filter, handle, self.config.teleop.filter, dt
         )
         t2 = clock()

@@ -13,7 +13,8 @@ from scene.robots import ROBOT_NAMES, robot_spec
 
 EXPERIMENTS = ("impact",)
 
-_EXPECTED_ERRORS = (UnknownRobotError, RobotFileError, ValueError)
+# Bad input of every kind (names, numbers, files) reaches the user as one line, never a trace.
+_EXPECTED_ERRORS = (UnknownRobotError, RobotFileError, ValueError, OSError)
 
 
 def _add_json(parser: argparse.ArgumentParser) -> None:
