@@ -19,6 +19,15 @@ class Clutch:
 
 
 @dataclass(frozen=True)
+class Hold:
+    """A safe hold (input lost, a fault): the slave holds its pose and the feedback fades out
+    within `FADE_S`; releasing it resumes like a clutch release, so nothing jumps."""
+
+    engaged: bool
+    kind: str = "hold"
+
+
+@dataclass(frozen=True)
 class SetMaterial:
     """Change the material of a scene object."""
 
@@ -38,8 +47,13 @@ class AddObstacle:
     kind: str = "obstacle"
 
 
-Event = Clutch | SetMaterial | AddObstacle
-EVENT_KINDS: dict[str, type] = {"clutch": Clutch, "material": SetMaterial, "obstacle": AddObstacle}
+Event = Clutch | Hold | SetMaterial | AddObstacle
+EVENT_KINDS: dict[str, type] = {
+    "clutch": Clutch,
+    "hold": Hold,
+    "material": SetMaterial,
+    "obstacle": AddObstacle,
+}
 
 
 def event_to_dict(event: Event) -> dict[str, Any]:

@@ -197,6 +197,51 @@ class PacedStats:
         return Percentiles.of_ns(self.lateness_ns)
 
 
+class DeadlineGrid:
+    """The 1 kHz deadline grid: wait for the next slot, never burst, count the slots skipped.
+
+    `wait()` sleeps until the current slot's deadline and returns (start, lateness). A tick is
+    never more than one period late: when a whole period or more has passed (a long tick, a host
+    stall), the slots behind the newest elapsed deadline are dropped and counted. `advance()`
+    moves to the next slot after the tick ran. Shared by `run_paced` and the engine process.
+
+    Args:
+        clock: the time source.
+        period_ns: the grid period.
+    """
+
+    def __init__(self, clock: Clock, period_ns: int) -> None:
+        if period_ns < 1:
+            raise ValueError(f"deadline grid: period_ns must be >= 1, got {period_ns}")
+        self.clock, self.period_ns = clock, period_ns
+        self.first_deadline = clock.now_ns() + period_ns
+        self.slot = 0
+        self.dropped = 0
+
+    def wait(self, limit_slot: int | None = None) -> tuple[int, int] | None:
+        """Waits for the slot; returns (start_ns, lateness_ns), or None once past `limit_slot`."""
+        clock, period = self.clock, self.period_ns
+        clock.sleep_until(self.first_deadline + self.slot * period)
+        start = clock.now_ns()
+        newest = (start - self.first_deadline) // period
+        if newest > self.slot:
+            stop = newest if limit_slot is None else min(newest, limit_slot)
+            self.dropped += stop - self.slot
+            self.slot = newest
+        if limit_slot is not None and self.slot >= limit_slot:
+            return None
+        return start, start - (self.first_deadline + self.slot * period)
+
+    def advance(self) -> None:
+        """The tick for the current slot is done."""
+        self.slot += 1
+
+    def restart(self) -> None:
+        """Starts the grid afresh from now (after a deliberate pause, e.g. a robot switch)."""
+        self.first_deadline = self.clock.now_ns() + self.period_ns
+        self.slot = 0
+
+
 def run_paced(
     session: Steppable,
     slots: int,
@@ -230,34 +275,28 @@ def run_paced(
     lateness = np.zeros(slots, dtype=np.int64)
     starts = np.zeros(slots, dtype=np.int64)
     dt_s = session.dt_s
-    first_deadline = clock.now_ns() + period_ns
-    slot = 0
+    grid = DeadlineGrid(clock, period_ns)
     executed = 0
-    dropped = 0
-    end = first_deadline
-    while slot < slots:
-        clock.sleep_until(first_deadline + slot * period_ns)
-        start = clock.now_ns()
-        # A tick runs at most one period late; older slots are dropped, never run in a burst.
-        newest = (start - first_deadline) // period_ns
-        if newest > slot:
-            dropped += min(newest, slots) - slot
-            slot = newest
-            if slot >= slots:
-                break
+    end = grid.first_deadline
+    while True:
+        timing = grid.wait(limit_slot=slots)
+        if timing is None:
+            break
+        start, late = timing
         session.step(dt_s)
         end = clock.now_ns()
-        lateness[executed] = start - (first_deadline + slot * period_ns)
+        lateness[executed] = late
         starts[executed] = start
         stage_ns[executed] = session.stage_ns
         executed += 1
-        slot += 1
+        grid.advance()
         if on_tick is not None:
-            on_tick(slot)
+            on_tick(grid.slot)
+    first_deadline = grid.first_deadline
     return PacedStats(
         slots=slots,
         executed=executed,
-        dropped_ticks=dropped,
+        dropped_ticks=grid.dropped,
         lateness_ns=lateness[:executed],
         start_ns=starts[:executed],
         late_threshold_ns=late_threshold_ns,

@@ -17,7 +17,7 @@ from scene.robots import RobotModel, load_robot, tool_pose
 from scene.world import PhysicsWorld
 from teleop.config import Config
 from teleop.control import ImpedanceGains, cartesian_impedance
-from teleop.events import AddObstacle, Clutch, Event, SetMaterial
+from teleop.events import AddObstacle, Clutch, Event, Hold, SetMaterial
 from teleop.master.device import (
     DeviceState,
     MasterState,
@@ -28,6 +28,8 @@ from teleop.master.device import (
 from teleop.master.filters import motion_filter
 from teleop.master.mapping import FixedMapping, map_step, mapping_init
 from teleop.master.sources import MasterSource, press_slide_path
+
+FADE_S = 0.05  # a hold fades the feedback to zero within this time
 
 STAGE_NAMES: tuple[str, ...] = (
     "read_master",
@@ -68,6 +70,7 @@ class StepSnapshot:
     feedback_force_n: np.ndarray
     feedback_clamped: bool
     clutched: bool
+    held: bool
     rejected_targets: int
     torque_saturations: int
     events: tuple[Event, ...] = ()
@@ -137,6 +140,8 @@ class Session:
             raise
         self._pending: deque[Event] = deque()
         self._clutch = False
+        self._held = False
+        self._fade = 1.0  # feedback gain: falls to 0 within FADE_S of a hold, rises after it
         self.step_index = 0
         self.torque_saturations = 0
         # Per-stage cost of the last tick, in ns; the runners copy it out after each step.
@@ -161,6 +166,8 @@ class Session:
             event = self._pending.popleft()
             if isinstance(event, Clutch):
                 self._clutch = event.engaged
+            elif isinstance(event, Hold):
+                self._held = event.engaged
             elif isinstance(event, SetMaterial):
                 material = get_material(event.material, self.config.scene.material_set)
                 self.world.set_material(event.object, material)
@@ -223,7 +230,7 @@ class Session:
             self.mapping,
             self.config.teleop.mapping,
             filtered,
-            self._clutch,
+            self._clutch or self._held,
             dt,
         )
         t3 = clock()
@@ -247,6 +254,10 @@ class Session:
             RenderInput(dyn, control.tau_task_nm, contact, master_velocity, t_s)
         )
         fb = render.feedback_force_n
+        if self._held or self._fade < 1.0:
+            step = dt / FADE_S
+            self._fade = max(0.0, self._fade - step) if self._held else min(1.0, self._fade + step)
+            fb = fb * self._fade
         t7 = clock()
         # 8. apply to the master (the device feels it next tick), publish the snapshot
         self._master = apply_feedback(master, fb)
@@ -270,6 +281,7 @@ class Session:
             feedback_force_n=_frozen(np.array(fb, dtype=float)),
             feedback_clamped=render.clamped,
             clutched=self._clutch,
+            held=self._held,
             rejected_targets=master.rejected_targets,
             torque_saturations=self.torque_saturations,
             events=events,

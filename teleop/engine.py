@@ -1,0 +1,399 @@
+"""The haptic engine: `Session.step` at 1 kHz in its own process, for the browser session.
+
+Measured on this machine, a 1 kHz Python thread that shares its process with UI work loses its
+timing to the GIL; alone in a process it holds p99 <= 0.4 ms. So the UI process talks to the
+engine through:
+
+- a snapshot in shared memory, a seqlock over one float64 array (the engine bumps the sequence
+  to odd, writes, bumps it to even; a reader retries while it is odd or changed), and
+- a command pipe that the engine polls without blocking, once per tick.
+
+A watchdog holds the slave (and fades the feedback) when no operator target has arrived for
+`watchdog_s`; the next target resumes it like a clutch release. The engine counts the ticks it
+drops and keeps rolling period statistics, published with every snapshot.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import os
+import time
+import traceback
+from dataclasses import dataclass, replace
+from multiprocessing import shared_memory
+from typing import Any
+
+import numpy as np
+
+from scene.robots import ROBOT_NAMES
+from teleop.config import Config
+from teleop.config_io import apply_overrides, config_from_dict, config_to_dict
+from teleop.events import Hold, event_from_dict
+from teleop.master.sources import SampleStream
+from teleop.runtime import DeadlineGrid, MonotonicClock
+from teleop.session import Session, StepSnapshot
+
+MAX_JOINTS = 7
+MODELS = ("", "rigid", "hertz", "kelvin_voigt", "pybullet")
+
+# The snapshot layout: name -> (offset, size) in the shared float64 array. Index 0 is the seqlock.
+_FIELDS: tuple[tuple[str, int], ...] = (
+    ("seq", 1),
+    ("alive", 1),
+    ("step", 1),
+    ("t_s", 1),
+    ("robot", 1),
+    ("nq", 1),
+    ("q_rad", MAX_JOINTS),
+    ("tool_world_m", 3),
+    ("slave_target_world_m", 3),
+    ("handle_m", 3),
+    ("master_target_m", 3),
+    ("contact_point_m", 3),
+    ("contact_force_n", 3),
+    ("feedback_force_n", 3),
+    ("normal_force_n", 1),
+    ("friction_n", 1),
+    ("ramp", 1),
+    ("penetration_m", 1),
+    ("in_contact", 1),
+    ("held", 1),
+    ("clutched", 1),
+    ("model", 1),
+    ("rate_hz", 1),
+    ("p50_us", 1),
+    ("p99_us", 1),
+    ("max_us", 1),
+    ("late_share", 1),
+    ("dropped", 1),
+    ("watchdog_holds", 1),
+    ("rebuilds", 1),
+    ("targets_received", 1),
+)
+LAYOUT: dict[str, tuple[int, int]] = {}
+_offset = 0
+for _name, _size in _FIELDS:
+    LAYOUT[_name] = (_offset, _size)
+    _offset += _size
+SNAPSHOT_SIZE = _offset
+
+
+@dataclass(frozen=True)
+class EngineConfig:
+    """The engine process.
+
+    Args:
+        watchdog_s: hold the slave when no target arrived for this long (0.2 s).
+        stats_window: ticks in the rolling period statistics.
+        realtime_priority: ask for SCHED_FIFO (falls back, noting it, when refused).
+    """
+
+    watchdog_s: float = 0.2
+    stats_window: int = 2000
+    realtime_priority: bool = True
+
+
+class EngineError(RuntimeError):
+    """The engine process failed (its message holds the engine's own error)."""
+
+
+def read_snapshot(buf: np.ndarray, retries: int = 1000) -> np.ndarray:
+    """A consistent copy of the shared snapshot (seqlock read)."""
+    for _ in range(retries):
+        s1 = buf[0]
+        if int(s1) % 2 == 0:
+            copy = buf.copy()
+            if buf[0] == s1:
+                return copy
+        time.sleep(0)
+    raise EngineError("engine snapshot: the writer never finished a write (engine stuck?)")
+
+
+def field(snapshot: np.ndarray, name: str) -> np.ndarray:
+    """One field of a snapshot copy."""
+    offset, size = LAYOUT[name]
+    return snapshot[offset : offset + size]
+
+
+class _Writer:
+    """Writes snapshots into the shared array under the seqlock."""
+
+    def __init__(self, buf: np.ndarray) -> None:
+        self.buf = buf
+        self.seq = 0.0
+
+    def write(self, values: dict[str, Any]) -> None:
+        buf = self.buf
+        self.seq += 1.0
+        buf[0] = self.seq  # odd: a write is in progress
+        for name, value in values.items():
+            offset, size = LAYOUT[name]
+            buf[offset : offset + size] = value
+        self.seq += 1.0
+        buf[0] = self.seq
+
+
+class _RollingStats:
+    """Period error over the last `window` ticks, and the executed-tick rate."""
+
+    def __init__(self, window: int) -> None:
+        self.lateness = np.zeros(window)
+        self.starts = np.zeros(window)
+        self.n = 0
+
+    def add(self, start_ns: int, lateness_ns: int) -> None:
+        i = self.n % self.lateness.size
+        self.lateness[i] = lateness_ns * 1e-3
+        self.starts[i] = start_ns * 1e-9
+        self.n += 1
+
+    def summary(self, late_threshold_us: float) -> dict[str, float]:
+        k = min(self.n, self.lateness.size)
+        if k < 2:
+            return {"rate_hz": 0.0, "p50_us": 0.0, "p99_us": 0.0, "max_us": 0.0, "late_share": 0.0}
+        late = self.lateness[:k]
+        span = self.starts[:k].max() - self.starts[:k].min()
+        p50, p99 = np.percentile(late, (50.0, 99.0))
+        return {
+            "rate_hz": (k - 1) / span if span > 0 else 0.0,
+            "p50_us": float(p50),
+            "p99_us": float(p99),
+            "max_us": float(late.max()),
+            "late_share": float(np.count_nonzero(late > late_threshold_us)) / k,
+        }
+
+
+def _snapshot_values(s: StepSnapshot, robot_index: int) -> dict[str, Any]:
+    q = np.zeros(MAX_JOINTS)
+    q[: s.q_rad.size] = s.q_rad
+    return {
+        "alive": 1.0,
+        "step": s.step,
+        "t_s": s.t_s,
+        "robot": robot_index,
+        "nq": s.q_rad.size,
+        "q_rad": q,
+        "tool_world_m": s.tool_world_m,
+        "slave_target_world_m": s.slave_target_world_m,
+        "handle_m": s.handle_m,
+        "master_target_m": s.master_target_m,
+        "contact_point_m": s.contact.point_world_m,
+        "contact_force_n": s.contact.force_world_n,
+        "feedback_force_n": s.feedback_force_n,
+        "normal_force_n": s.render.normal_force_n,
+        "friction_n": float(np.linalg.norm(s.render.friction_force_n)),
+        "ramp": s.render.ramp,
+        "penetration_m": s.contact.penetration_m,
+        "in_contact": float(s.contact.in_contact),
+        "held": float(s.held),
+        "clutched": float(s.clutched),
+        "model": MODELS.index(s.render.model),
+    }
+
+
+def _engine_main(conn: Any, shm_name: str, config_data: dict, engine_data: dict) -> None:
+    """The engine process: build a session, then tick it on the deadline grid until told to stop."""
+    shm = shared_memory.SharedMemory(name=shm_name)
+    buf = np.ndarray((SNAPSHOT_SIZE,), dtype=np.float64, buffer=shm.buf)
+    writer = _Writer(buf)
+    try:
+        engine = EngineConfig(**engine_data)
+        config = config_from_dict(config_data)
+        scheduler = "other"
+        if engine.realtime_priority:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+                scheduler = "fifo"
+            except (PermissionError, OSError, AttributeError):
+                scheduler = "other (SCHED_FIFO refused)"
+        _run(conn, writer, config, engine, scheduler)
+    except Exception:  # report every failure to the UI instead of dying silently
+        with contextlib.suppress(OSError, BrokenPipeError):
+            conn.send(("error", traceback.format_exc()))
+    finally:
+        buf[LAYOUT["alive"][0]] = 0.0
+        del buf
+        shm.close()
+
+
+def _run(conn: Any, writer: _Writer, config: Config, engine: EngineConfig, scheduler: str) -> None:
+    stream = SampleStream(config.teleop.master.stream_delay_s)
+    session = Session(config, source=stream)
+    conn.send(("ready", {"robot": config.robot.name, "scheduler": scheduler}))
+    clock = MonotonicClock(spin_ns=round(config.teleop.runtime.spin_s * 1e9))
+    grid = DeadlineGrid(clock, round(config.teleop.runtime.period_s * 1e9))
+    stats = _RollingStats(engine.stats_window)
+    late_us = config.teleop.runtime.late_threshold_s * 1e6
+    last_target_wall = time.monotonic()
+    holding = False
+    counters = {"watchdog_holds": 0, "rebuilds": 0, "targets_received": 0}
+    try:
+        while True:
+            start, lateness = grid.wait()  # type: ignore[misc]
+            # Commands: non-blocking, every tick.
+            rebuild: Config | None = None
+            while conn.poll():
+                kind, payload = conn.recv()
+                if kind == "stop":
+                    return
+                if kind == "target":
+                    stream.push(session.t_s, payload)
+                    counters["targets_received"] += 1
+                    last_target_wall = time.monotonic()
+                    if holding:
+                        session.command(Hold(False))
+                        holding = False
+                elif kind == "event":
+                    session.command(event_from_dict(payload))
+                elif kind == "robot":
+                    rebuild = replace(config, robot=replace(config.robot, name=payload))
+                elif kind == "set":
+                    rebuild = apply_overrides(config, payload, "engine settings")
+                elif kind == "reset":
+                    rebuild = config
+            if rebuild is not None:
+                session.close()
+                config = rebuild
+                stream = SampleStream(config.teleop.master.stream_delay_s)
+                session = Session(config, source=stream)
+                counters["rebuilds"] += 1
+                conn.send(("rebuilt", {"robot": config.robot.name}))
+                grid.restart()  # the rebuild took a while: start the grid afresh, drop nothing
+                last_target_wall = time.monotonic()
+                continue
+            if not holding and time.monotonic() - last_target_wall > engine.watchdog_s:
+                session.command(Hold(True))
+                holding = True
+                counters["watchdog_holds"] += 1
+            snapshot = session.step(session.dt_s)
+            stats.add(start, lateness)
+            values = _snapshot_values(snapshot, ROBOT_NAMES.index(config.robot.name))
+            if snapshot.step % 50 == 0:
+                values.update(stats.summary(late_us))
+                values["dropped"] = grid.dropped
+                values.update(counters)
+            writer.write(values)
+            grid.advance()
+    finally:
+        session.close()
+
+
+class Engine:
+    """Starts and owns the engine process; the UI side of the snapshot and the command pipe.
+
+    Args:
+        config: the session's configuration.
+        engine: the engine process's own settings.
+        start_timeout_s: how long to wait for the first session to be built.
+    """
+
+    def __init__(
+        self, config: Config, engine: EngineConfig | None = None, start_timeout_s: float = 60.0
+    ) -> None:
+        self.config = config
+        self._shm = shared_memory.SharedMemory(create=True, size=SNAPSHOT_SIZE * 8)
+        self._buf = np.ndarray((SNAPSHOT_SIZE,), dtype=np.float64, buffer=self._shm.buf)
+        self._buf[:] = 0.0
+        ctx = mp.get_context("spawn")  # a clean interpreter: no UI threads or locks inherited
+        self._conn, child = ctx.Pipe()
+        self.process = ctx.Process(
+            target=_engine_main,
+            args=(
+                child,
+                self._shm.name,
+                config_to_dict(config),
+                dataclass_dict(engine or EngineConfig()),
+            ),
+            name="telehaptics-engine",
+            daemon=True,
+        )
+        self.process.start()
+        child.close()
+        self.error: str | None = None
+        self.info: dict[str, Any] = {}
+        self._wait_for("ready", start_timeout_s)
+
+    def _wait_for(self, kind: str, timeout_s: float) -> dict[str, Any]:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self._conn.poll(0.05):
+                try:
+                    got, payload = self._conn.recv()
+                except (EOFError, OSError):
+                    self.process.join(5.0)
+                    code = self.process.exitcode
+                    self.stop()
+                    raise EngineError(f"engine exited (code {code}) before '{kind}'") from None
+                if got == "error":
+                    self.error = payload
+                    self.stop()
+                    raise EngineError(f"engine failed:\n{payload}")
+                if got == kind:
+                    self.info.update(payload)
+                    return payload
+            elif not self.process.is_alive():
+                code = self.process.exitcode
+                self.stop()
+                raise EngineError(f"engine exited (code {code}) before '{kind}'")
+        self.stop()
+        raise EngineError(f"engine: no '{kind}' within {timeout_s} s")
+
+    def send(self, kind: str, payload: Any = None) -> None:
+        """Sends a command: target (xyz, m), event (dict), robot (name), set (overrides), reset."""
+        self._conn.send((kind, payload))
+
+    def switch_robot(self, name: str, timeout_s: float = 60.0) -> None:
+        """Rebuilds the session with another robot and waits until it runs."""
+        self.send("robot", name)
+        self._wait_for("rebuilt", timeout_s)
+
+    def snapshot(self) -> np.ndarray:
+        """A consistent copy of the latest snapshot (see `field`)."""
+        return read_snapshot(self._buf)
+
+    def poll_error(self) -> str | None:
+        """The engine's error, if it reported one or died; None while it is healthy."""
+        while self.error is None and self._conn.poll():
+            try:
+                kind, payload = self._conn.recv()
+            except (EOFError, OSError):
+                break
+            if kind == "error":
+                self.error = payload
+            elif kind in ("ready", "rebuilt"):
+                self.info.update(payload)
+        if self.error is None and not self.process.is_alive():
+            self.error = f"engine process exited (code {self.process.exitcode})"
+        return self.error
+
+    def alive(self) -> bool:
+        """Whether the engine process runs."""
+        return self.process.is_alive()
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Stops the engine and frees the shared memory (idempotent)."""
+        if self.process.is_alive():
+            with contextlib.suppress(OSError, BrokenPipeError):
+                self._conn.send(("stop", None))
+            self.process.join(timeout_s)
+            if self.process.is_alive():
+                self.process.terminate()
+                self.process.join(timeout_s)
+        if self._shm is not None:
+            del self._buf
+            self._shm.close()
+            with contextlib.suppress(FileNotFoundError):
+                self._shm.unlink()
+            self._shm = None  # type: ignore[assignment]
+
+    def __enter__(self) -> Engine:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def dataclass_dict(obj: Any) -> dict[str, Any]:
+    """Plain fields of a flat dataclass (to cross the process boundary)."""
+    return {f: getattr(obj, f) for f in obj.__dataclass_fields__}

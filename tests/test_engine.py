@@ -1,0 +1,101 @@
+"""The engine process: starts, runs, reports, holds on lost input, stops without leftovers."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from teleop.config import Config
+from teleop.engine import LAYOUT, Engine, EngineConfig, EngineError, field, read_snapshot
+
+
+def _wait(engine: Engine, name: str, predicate, timeout_s: float = 10.0) -> np.ndarray:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        snap = engine.snapshot()
+        if predicate(field(snap, name)):
+            return snap
+        time.sleep(0.01)
+    raise AssertionError(f"{name} never satisfied the condition; last {field(snap, name)}")
+
+
+@pytest.fixture(scope="module")
+def engine():
+    with Engine(Config(), EngineConfig(realtime_priority=False)) as e:
+        yield e
+
+
+def test_engine_runs_and_follows_targets(engine: Engine) -> None:
+    start = field(engine.snapshot(), "step")[0]
+    for k in range(40):  # 20 Hz for 2 s, 2 cm along +y
+        engine.send("target", [0.0, 0.0005 * k, 0.0])
+        time.sleep(0.05)
+    snap = _wait(engine, "tool_world_m", lambda tool: tool[1] > 0.015)
+    assert field(snap, "step")[0] - start > 1000  # about 1 kHz for 2 s
+    assert field(snap, "targets_received")[0] >= 40
+    assert field(snap, "held")[0] == 0.0
+
+
+def test_watchdog_holds_the_slave_when_input_stops(engine: Engine) -> None:
+    engine.send("target", [0.0, 0.0, 0.0])
+    time.sleep(0.1)
+    holds = field(engine.snapshot(), "watchdog_holds")[0]
+    snap = _wait(engine, "held", lambda h: h[0] == 1.0, timeout_s=2.0)
+    target = field(snap, "slave_target_world_m").copy()
+    time.sleep(0.3)
+    later = engine.snapshot()
+    np.testing.assert_array_equal(field(later, "slave_target_world_m"), target)
+    assert np.linalg.norm(field(later, "feedback_force_n")) == 0.0  # faded out
+    assert field(later, "watchdog_holds")[0] >= holds
+    engine.send("target", [0.0, 0.0, 0.0])
+    _wait(engine, "held", lambda h: h[0] == 0.0, timeout_s=2.0)
+
+
+def test_robot_switch_rebuilds_the_session(engine: Engine) -> None:
+    engine.switch_robot("tx60l")
+    snap = _wait(engine, "nq", lambda n: n[0] == 6)
+    assert field(snap, "robot")[0] == 1
+    engine.switch_robot("panda")
+    _wait(engine, "nq", lambda n: n[0] == 7)
+
+
+def test_seqlock_reader_refuses_a_torn_write() -> None:
+    buf = np.zeros(len(LAYOUT) + 40)
+    buf[0] = 3.0  # odd: a write in progress that never ends
+    with pytest.raises(EngineError, match="never finished"):
+        read_snapshot(buf, retries=5)
+
+
+def test_an_engine_failure_is_reported_and_nothing_is_left_running() -> None:
+    e = Engine(Config(), EngineConfig(realtime_priority=False))
+    pid = e.process.pid
+    e.send("event", {"kind": "material", "object": "nowhere", "material": "steel"})
+    deadline = time.monotonic() + 10
+    while e.poll_error() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    error = e.poll_error()
+    assert error is not None and "nowhere" in error
+    e.stop()
+    assert not e.alive()
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)
+
+
+def test_a_killed_engine_is_noticed() -> None:
+    e = Engine(Config(), EngineConfig(realtime_priority=False))
+    os.kill(e.process.pid, signal.SIGKILL)
+    e.process.join(5)
+    assert "exited" in (e.poll_error() or "")
+    e.stop()
+
+
+def test_a_bad_config_fails_at_start_with_the_engines_error() -> None:
+    from dataclasses import replace
+
+    bad = replace(Config(), scene=replace(Config().scene, block_material="unobtainium"))
+    with pytest.raises(EngineError, match="unobtainium"):
+        Engine(bad, EngineConfig(realtime_priority=False))
