@@ -99,6 +99,29 @@ def _parser() -> argparse.ArgumentParser:
     )
     _add_json(experiment)
 
+    serve = sub.add_parser(
+        "serve",
+        help="the browser teleop session (viser page; the haptic engine in its own process)",
+        description=(
+            "Starts the haptic engine process and a viser page. Drag the target gizmo to move the "
+            "master; the slave follows; contact and feedback forces show as arrows and plots."
+        ),
+    )
+    serve.add_argument("--robot", default="panda", help=f"slave robot: {', '.join(ROBOT_NAMES)}")
+    serve.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to bind (default loopback; anything else is reachable "
+        "by others, who could then drive the robot)",
+    )
+    serve.add_argument("--port", type=int, default=8080, help="port (default 8080)")
+    serve.add_argument(
+        "--device-master",
+        action="store_true",
+        help="simulate the master device and the operator's hand (the handle is "
+        "pushed off the target by contact) instead of a kinematic master",
+    )
+
     run = sub.add_parser(
         "run",
         help="run a scripted session headless (deterministic), optionally recording it",
@@ -226,6 +249,40 @@ def _replay_table(r: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _serve(args: argparse.Namespace) -> int:
+    """Runs the browser session until Ctrl-C."""
+    import signal
+    import time
+    from dataclasses import replace
+
+    from scene.config import RobotConfig
+    from teleop.config import Config, WebConfig
+    from teleop.master.device import MasterConfig
+
+    robot_spec(args.robot)
+    config = Config(robot=RobotConfig(name=args.robot), web=WebConfig(args.host, args.port))
+    if args.device_master:
+        config = replace(config, teleop=replace(config.teleop, master=MasterConfig(kind="device")))
+    from web.app import TeleopApp
+
+    app = TeleopApp(config)
+    print(f"telehaptics serve: open http://{args.host}:{args.port} (Ctrl-C stops)", flush=True)
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    try:
+        while not stop:
+            time.sleep(0.2)
+            error = app.engine.poll_error()
+            if error:
+                print(f"telehaptics serve: the haptic engine failed:\n{error}", file=sys.stderr)
+                return 1
+    except KeyboardInterrupt:
+        pass
+    finally:
+        app.stop()
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `telehaptics` console script.
 
@@ -233,6 +290,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         The process exit code: 0 on success, 2 for bad input (the error names what is wrong).
     """
     args = _parser().parse_args(argv)
+    if args.command == "serve":
+        try:
+            return _serve(args)
+        except _EXPECTED_ERRORS as err:
+            print(f"telehaptics serve: error: {err}", file=sys.stderr)
+            return 2
     try:
         if args.command == "bench" and args.filters:
             from teleop.bench_filters import filter_table, run_filter_bench

@@ -1,0 +1,359 @@
+"""The browser teleop session: a viser page in front of the haptic engine process.
+
+Threads and processes: the engine runs `Session.step` at 1 kHz in its own process
+(`teleop.engine`); this process runs viser and one graphics loop (30-60 Hz) that reads the
+engine's latest snapshot and updates the page. viser callbacks only record intent (the latest
+drag target, a GUI command in a queue); the loop forwards it to the engine, so no callback ever
+touches physics.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+import warnings
+from collections import deque
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+import viser
+import viser.uplot as uplot
+from viser.extras import ViserUrdf
+
+from haptics.config import CONTACT_MODEL_CHOICES
+from scene.config import RobotConfig
+from scene.materials import MATERIAL_NAMES, get_material
+from scene.robots import ROBOT_NAMES, load_robot, tool_pose
+from scene.world import layout_for
+from teleop.config import Config
+from teleop.engine import MODELS, Engine, EngineConfig
+from teleop.engine import field as snap_field
+from teleop.master.filters import MOTION_FILTERS
+
+GRAPHICS_HZ = 40.0
+TARGET_HZ = 20.0  # drags reach the engine at most this often (viser throttles to ~20 Hz too)
+PLOT_SECONDS = 5.0
+PLOT_HZ = 10.0
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
+
+@dataclass
+class Intent:
+    """What the callbacks recorded since the last loop pass (guarded by `lock`)."""
+
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    target_world_m: np.ndarray | None = None
+    controller: int | None = None  # the client id that drives the master
+    commands: queue.SimpleQueue = field(default_factory=queue.SimpleQueue)
+
+
+class TeleopApp:
+    """The viser app: owns the server, the engine process and the graphics loop.
+
+    Args:
+        config: the session's configuration (`config.web` gives host and port).
+        engine: the engine process's settings.
+    """
+
+    def __init__(self, config: Config, engine: EngineConfig | None = None) -> None:
+        if config.web.host not in LOOPBACK:
+            warnings.warn(
+                f"serving on {config.web.host}: anyone who can reach port {config.web.port} "
+                "can drive the robot",
+                stacklevel=2,
+            )
+        self.config = config
+        self.intent = Intent()
+        self._stop = threading.Event()
+        self.graphics_hz = 0.0
+        self.engine = Engine(config, engine)
+        self.server = viser.ViserServer(host=config.web.host, port=config.web.port, verbose=False)
+        self.server.scene.set_up_direction("+z")
+        self._urdf: ViserUrdf | None = None
+        self._history: deque[tuple[float, ...]] = deque(maxlen=round(PLOT_SECONDS * PLOT_HZ))
+        self._build_scene(config)
+        self._build_gui()
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
+        self._thread = threading.Thread(target=self._loop, name="graphics", daemon=True)
+        self._thread.start()
+
+    # -- scene ------------------------------------------------------------------------------
+
+    def _build_scene(self, config: Config) -> None:
+        robot = load_robot(config.robot)
+        self.robot = robot
+        self.anchor = tool_pose(robot, robot.home_q_rad).translation.copy()
+        scene = self.server.scene
+        if self._urdf is not None:
+            self._urdf.remove()
+        self._urdf = ViserUrdf(self.server, robot.urdf_path, root_node_name="/robot")
+        self._urdf.update_cfg(robot.home_q_rad)
+        layout = layout_for(robot, config.scene)
+        scene.add_box(
+            "/world/table",
+            color=(150, 115, 80),
+            dimensions=tuple(2 * h for h in layout.table_half_extents_m),
+            position=layout.table_center_m,
+        )
+        material = get_material(config.scene.block_material, config.scene.material_set)
+        scene.add_box(
+            "/world/block",
+            color=tuple(int(255 * c) for c in material.color_rgb),
+            dimensions=tuple(2 * h for h in layout.block_half_extents_m),
+            position=layout.block_center_m,
+        )
+        self.target = scene.add_transform_controls(
+            "/target",
+            scale=0.12,
+            disable_rotations=True,
+            position=self.anchor,
+        )
+        self.target.on_update(self._on_drag)
+        self.handle = scene.add_icosphere(
+            "/handle", radius=0.012, color=(60, 140, 255), position=self.anchor
+        )
+        self.contact_arrow = scene.add_arrows(
+            "/contact_force",
+            np.zeros((1, 2, 3)),
+            (230, 60, 40),
+            shaft_radius=0.004,
+            head_radius=0.01,
+            head_length=0.02,
+        )
+        self.feedback_arrow = scene.add_arrows(
+            "/feedback_force",
+            np.zeros((1, 2, 3)),
+            (60, 140, 255),
+            shaft_radius=0.004,
+            head_radius=0.01,
+            head_length=0.02,
+        )
+
+    # -- gui --------------------------------------------------------------------------------
+
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        cfg = self.config
+        self.status = gui.add_markdown("starting...")
+        with gui.add_folder("Robot and scene"):
+            self.robot_dropdown = gui.add_dropdown(
+                "Robot", ROBOT_NAMES, initial_value=cfg.robot.name
+            )
+            self.material_dropdown = gui.add_dropdown(
+                "Block material", MATERIAL_NAMES, initial_value=cfg.scene.block_material
+            )
+            reset = gui.add_button("Reset")
+        with gui.add_folder("Rendering"):
+            self.model_dropdown = gui.add_dropdown(
+                "Contact model", CONTACT_MODEL_CHOICES, initial_value=cfg.haptics.contact_model
+            )
+            mu_sigma = gui.add_slider(
+                "v_sigma (mm/s)", 0.5, 50.0, 0.5, 1e3 * cfg.haptics.v_sigma_m_s
+            )
+            t0 = gui.add_slider("S(t) t0 (ms)", 5, 100, 5, round(1e3 * cfg.haptics.ramp_t0_s))
+            lowpass = gui.add_checkbox("Low-pass", cfg.haptics.lowpass)
+            cutoff = gui.add_slider("Cut-off (Hz)", 5, 200, 5, cfg.haptics.lowpass_cutoff_hz)
+        with gui.add_folder("Master"):
+            motion = gui.add_dropdown(
+                "Motion filter", tuple(MOTION_FILTERS), initial_value=cfg.teleop.filter.kind
+            )
+            scale = gui.add_slider("Scale", 0.25, 4.0, 0.25, cfg.teleop.mapping.scale)
+            clutch = gui.add_checkbox("Clutch (hold to index)", False)
+            take = gui.add_button("Take control")
+        self.plot = gui.add_uplot(
+            data=(np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2)),
+            series=(
+                uplot.Series(label="t (s)"),
+                uplot.Series(label="normal N", stroke="red"),
+                uplot.Series(label="friction N", stroke="orange"),
+                uplot.Series(label="feedback N", stroke="blue"),
+                uplot.Series(label="S(t)", stroke="green"),
+            ),
+            title="forces",
+            aspect=1.6,
+        )
+        put = self.intent.commands.put
+        self.robot_dropdown.on_update(lambda _: put(("robot", self.robot_dropdown.value)))
+        self.material_dropdown.on_update(
+            lambda _: put(
+                (
+                    "event",
+                    {
+                        "kind": "material",
+                        "object": "block",
+                        "material": self.material_dropdown.value,
+                    },
+                )
+            )
+        )
+        reset.on_click(lambda _: put(("reset", None)))
+
+        def setting(key: str, getter):
+            return lambda _: put(("set", {key: getter()}))
+
+        self.model_dropdown.on_update(
+            setting("haptics.contact_model", lambda: self.model_dropdown.value)
+        )
+        mu_sigma.on_update(setting("haptics.v_sigma_m_s", lambda: mu_sigma.value * 1e-3))
+        t0.on_update(setting("haptics.ramp_t0_s", lambda: t0.value * 1e-3))
+        lowpass.on_update(setting("haptics.lowpass", lambda: lowpass.value))
+        cutoff.on_update(setting("haptics.lowpass_cutoff_hz", lambda: float(cutoff.value)))
+        motion.on_update(setting("teleop.filter.kind", lambda: motion.value))
+        scale.on_update(setting("teleop.mapping.scale", lambda: float(scale.value)))
+        clutch.on_update(lambda _: put(("event", {"kind": "clutch", "engaged": clutch.value})))
+
+        def take_control(event: viser.GuiEvent) -> None:
+            with self.intent.lock:
+                self.intent.controller = event.client.client_id if event.client else None
+
+        take.on_click(take_control)
+
+    # -- callbacks: record intent only ------------------------------------------------------
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        client.camera.position = tuple(self.anchor + np.array([0.9, -0.9, 0.5]))
+        client.camera.look_at = tuple(self.anchor - np.array([0.0, 0.0, 0.1]))
+        with self.intent.lock:
+            if self.intent.controller is None:
+                self.intent.controller = client.client_id  # the first client controls
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self.intent.lock:
+            if self.intent.controller == client.client_id:
+                self.intent.controller = None  # the watchdog then holds the slave
+
+    def _on_drag(self, event: Any) -> None:
+        client = getattr(event, "client", None)
+        with self.intent.lock:
+            if client is not None and client.client_id != self.intent.controller:
+                return  # watchers cannot drive
+            self.intent.target_world_m = np.array(self.target.position, dtype=float)
+
+    # -- the graphics loop ------------------------------------------------------------------
+
+    def _forward(self, now: float, last_sent: float) -> float:
+        """Commands and the drag target to the engine; returns when the target was last sent."""
+        while True:
+            try:
+                kind, payload = self.intent.commands.get_nowait()
+            except queue.Empty:
+                break
+            if kind == "robot":
+                self.engine.switch_robot(payload)
+                self.config = replace(self.config, robot=RobotConfig(name=payload))
+                self._build_scene(self.config)
+                with self.intent.lock:
+                    self.intent.target_world_m = None
+            else:
+                self.engine.send(kind, payload)
+        with self.intent.lock:
+            controller, target = self.intent.controller, self.intent.target_world_m
+        if controller is not None and now - last_sent >= 1.0 / TARGET_HZ:
+            world = target if target is not None else self.anchor
+            master = (world - self.anchor) / self.config.teleop.mapping.scale
+            self.engine.send("target", master.tolist())
+            return now
+        return last_sent
+
+    def _draw(self, snap: np.ndarray) -> None:
+        nq = int(snap_field(snap, "nq")[0])
+        if self._urdf is not None and nq == self.robot.nq:
+            self._urdf.update_cfg(snap_field(snap, "q_rad")[:nq])
+        scale = self.config.teleop.mapping.scale
+        handle_world = self.anchor + scale * snap_field(snap, "handle_m")
+        self.handle.position = tuple(handle_world)
+        point = snap_field(snap, "contact_point_m")
+        force = snap_field(snap, "contact_force_n")
+        feedback = snap_field(snap, "feedback_force_n")
+        in_contact = snap_field(snap, "in_contact")[0] > 0
+        self.contact_arrow.points = np.array(
+            [[point, point + 0.01 * force]] if in_contact else [[point, point]]
+        )
+        self.feedback_arrow.points = np.array([[handle_world, handle_world + 0.01 * feedback]])
+
+    def _status(self, snap: np.ndarray) -> str:
+        def f(name: str) -> float:
+            return float(snap_field(snap, name)[0])
+
+        held = "HELD (no input)" if f("held") else ("clutch" if f("clutched") else "following")
+        model = MODELS[int(f("model"))] or "-"
+        error = self.engine.poll_error()
+        lines = [
+            f"**{self.config.robot.name}**, {held}",
+            f"physics {f('rate_hz'):.0f} Hz, p99 period error {f('p99_us'):.0f} us, "
+            f"dropped {f('dropped'):.0f}; graphics {self.graphics_hz:.0f} Hz",
+            f"contact: {model}, normal {f('normal_force_n'):.2f} N, "
+            f"penetration {1e3 * f('penetration_m'):.2f} mm",
+        ]
+        if error:
+            lines.append(f"**engine failed:** `{error.splitlines()[-1]}`")
+        return "  \n".join(lines)
+
+    def _loop(self) -> None:
+        period = 1.0 / GRAPHICS_HZ
+        last_sent = last_plot = last_status = 0.0
+        frames, window_start = 0, time.monotonic()
+        snap: np.ndarray | None = None
+        while not self._stop.is_set():
+            now = time.monotonic()
+            try:
+                last_sent = self._forward(now, last_sent)
+                if self.engine.poll_error() is None:
+                    snap = self.engine.snapshot()
+                    with self.server.atomic():
+                        self._draw(snap)
+                    if now - last_plot >= 1.0 / PLOT_HZ:
+                        last_plot = now
+                        self._plot(snap)
+                if now - last_status >= 0.25 and snap is not None:
+                    last_status = now
+                    self.status.content = self._status(snap)
+            except Exception as err:  # keep the page alive; report in page and terminal
+                print(f"telehaptics serve: graphics loop error: {err!r}", flush=True)
+                self.status.content = f"**error:** `{err!r}`"
+            frames += 1
+            if now - window_start >= 1.0:
+                self.graphics_hz = frames / (now - window_start)
+                frames, window_start = 0, now
+            time.sleep(max(0.0, period - (time.monotonic() - now)))
+
+    def _plot(self, snap: np.ndarray) -> None:
+        def f(name: str) -> np.ndarray:
+            return snap_field(snap, name)
+
+        self._history.append(
+            (
+                f("t_s")[0],
+                f("normal_force_n")[0],
+                f("friction_n")[0],
+                float(np.linalg.norm(f("feedback_force_n"))),
+                f("ramp")[0],
+            )
+        )
+        columns = np.array(self._history).T
+        if columns.shape[1] >= 2:
+            self.plot.data = tuple(columns)
+
+    def state(self) -> dict[str, Any]:
+        """The engine's latest state as plain data (for tests and the bench)."""
+        snap = self.engine.snapshot()
+        nq = int(snap_field(snap, "nq")[0])
+        return {
+            "robot": self.config.robot.name,
+            "nq": nq,
+            "tool_world_m": snap_field(snap, "tool_world_m").tolist(),
+            "slave_target_world_m": snap_field(snap, "slave_target_world_m").tolist(),
+            "held": bool(snap_field(snap, "held")[0]),
+            "graphics_hz": self.graphics_hz,
+            "anchor_world_m": self.anchor.tolist(),
+        }
+
+    def stop(self) -> None:
+        """Stops the loop, the server and the engine."""
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.server.stop()
+        self.engine.stop()
