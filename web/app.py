@@ -88,7 +88,10 @@ class TeleopApp:
         self.anchor = tool_pose(robot, robot.home_q_rad).translation.copy()
         scene = self.server.scene
         if self._urdf is not None:
-            self._urdf.remove()
+            with warnings.catch_warnings():
+                # ViserUrdf removes each link after its parent already took it along.
+                warnings.simplefilter("ignore", UserWarning)
+                self._urdf.remove()
         self._urdf = ViserUrdf(self.server, robot.urdf_path, root_node_name="/robot")
         self._urdf.update_cfg(robot.home_q_rad)
         layout = layout_for(robot, config.scene)
