@@ -20,6 +20,7 @@ import multiprocessing as mp
 import os
 import time
 import traceback
+from collections import deque
 from dataclasses import dataclass, replace
 from multiprocessing import shared_memory
 from typing import Any
@@ -70,6 +71,9 @@ _FIELDS: tuple[tuple[str, int], ...] = (
     ("watchdog_holds", 1),
     ("rebuilds", 1),
     ("targets_received", 1),
+    ("drag_latency_p50_ms", 1),
+    ("drag_latency_p99_ms", 1),
+    ("drag_samples", 1),
 )
 LAYOUT: dict[str, tuple[int, int]] = {}
 _offset = 0
@@ -228,6 +232,11 @@ def _run(conn: Any, writer: _Writer, config: Config, engine: EngineConfig, sched
     last_target_wall = time.monotonic()
     holding = False
     counters = {"watchdog_holds": 0, "rebuilds": 0, "targets_received": 0}
+    # Drag latency: a sample pushed at step k is reached by the upsampled target (and so the
+    # slave's target starts moving to it) delay/dt steps later; measured from the UI's event time.
+    delay_steps = round(config.teleop.master.stream_delay_s / config.scene.dt_s)
+    pending: deque[tuple[int, float]] = deque()
+    latencies: deque[float] = deque(maxlen=500)
     try:
         while True:
             start, lateness = grid.wait()  # type: ignore[misc]
@@ -238,7 +247,13 @@ def _run(conn: Any, writer: _Writer, config: Config, engine: EngineConfig, sched
                 if kind == "stop":
                     return
                 if kind == "target":
-                    stream.push(session.t_s, payload)
+                    xyz, event_time = (
+                        (payload["m"], payload.get("t"))
+                        if isinstance(payload, dict)
+                        else (payload, None)
+                    )
+                    if stream.push(session.t_s, xyz) and event_time is not None:
+                        pending.append((session.step_index + delay_steps, event_time))
                     counters["targets_received"] += 1
                     last_target_wall = time.monotonic()
                     if holding:
@@ -257,6 +272,7 @@ def _run(conn: Any, writer: _Writer, config: Config, engine: EngineConfig, sched
                 config = rebuild
                 stream = SampleStream(config.teleop.master.stream_delay_s)
                 session = Session(config, source=stream)
+                pending.clear()
                 counters["rebuilds"] += 1
                 conn.send(("rebuilt", {"robot": config.robot.name}))
                 grid.restart()  # the rebuild took a while: start the grid afresh, drop nothing
@@ -268,11 +284,20 @@ def _run(conn: Any, writer: _Writer, config: Config, engine: EngineConfig, sched
                 counters["watchdog_holds"] += 1
             snapshot = session.step(session.dt_s)
             stats.add(start, lateness)
+            while pending and pending[0][0] <= snapshot.step:
+                latencies.append(1e3 * (time.monotonic() - pending.popleft()[1]))
             values = _snapshot_values(snapshot, ROBOT_NAMES.index(config.robot.name))
             if snapshot.step % 50 == 0:
                 values.update(stats.summary(late_us))
                 values["dropped"] = grid.dropped
                 values.update(counters)
+                if latencies:
+                    p50, p99 = np.percentile(np.fromiter(latencies, float), (50.0, 99.0))
+                    values.update(
+                        drag_latency_p50_ms=p50,
+                        drag_latency_p99_ms=p99,
+                        drag_samples=len(latencies),
+                    )
             writer.write(values)
             grid.advance()
     finally:
@@ -340,8 +365,15 @@ class Engine:
         raise EngineError(f"engine: no '{kind}' within {timeout_s} s")
 
     def send(self, kind: str, payload: Any = None) -> None:
-        """Sends a command: target (xyz, m), event (dict), robot (name), set (overrides), reset."""
-        self._conn.send((kind, payload))
+        """Sends a command: target (xyz, m), event (dict), robot (name), set (overrides), reset.
+
+        Raises:
+            EngineError: the engine is gone; the message holds its own error when it sent one.
+        """
+        try:
+            self._conn.send((kind, payload))
+        except (BrokenPipeError, OSError) as err:
+            raise EngineError(self.poll_error() or f"engine gone ({err})") from err
 
     def switch_robot(self, name: str, timeout_s: float = 60.0) -> None:
         """Rebuilds the session with another robot and waits until it runs."""

@@ -45,6 +45,7 @@ class Intent:
 
     lock: threading.Lock = field(default_factory=threading.Lock)
     target_world_m: np.ndarray | None = None
+    target_time: float | None = None  # time.monotonic() of the drag event, until forwarded
     controller: int | None = None  # the client id that drives the master
     commands: queue.SimpleQueue = field(default_factory=queue.SimpleQueue)
 
@@ -68,6 +69,7 @@ class TeleopApp:
         self.intent = Intent()
         self._stop = threading.Event()
         self.graphics_hz = 0.0
+        self.drag_events = 0
         self.engine = Engine(config, engine)
         self.server = viser.ViserServer(host=config.web.host, port=config.web.port, verbose=False)
         self.server.scene.set_up_direction("+z")
@@ -234,11 +236,15 @@ class TeleopApp:
             if client is not None and client.client_id != self.intent.controller:
                 return  # watchers cannot drive
             self.intent.target_world_m = np.array(self.target.position, dtype=float)
+            self.intent.target_time = time.monotonic()
+            self.drag_events += 1
 
     # -- the graphics loop ------------------------------------------------------------------
 
     def _forward(self, now: float, last_sent: float) -> float:
         """Commands and the drag target to the engine; returns when the target was last sent."""
+        if self.engine.poll_error() is not None:
+            return last_sent  # the status line shows the engine's error; nothing to send to
         while True:
             try:
                 kind, payload = self.intent.commands.get_nowait()
@@ -252,12 +258,16 @@ class TeleopApp:
                     self.intent.target_world_m = None
             else:
                 self.engine.send(kind, payload)
+        if now - last_sent < 1.0 / TARGET_HZ:
+            return last_sent
         with self.intent.lock:
             controller, target = self.intent.controller, self.intent.target_world_m
-        if controller is not None and now - last_sent >= 1.0 / TARGET_HZ:
+            event_time, self.intent.target_time = self.intent.target_time, None
+        if controller is not None:
+            # Sent at 20 Hz while a client controls, moved or not: silence means input lost.
             world = target if target is not None else self.anchor
             master = (world - self.anchor) / self.config.teleop.mapping.scale
-            self.engine.send("target", master.tolist())
+            self.engine.send("target", {"m": master.tolist(), "t": event_time})
             return now
         return last_sent
 

@@ -66,6 +66,12 @@ def _parser() -> argparse.ArgumentParser:
         "back to normal priority with a warning)",
     )
     bench.add_argument(
+        "--ui",
+        action="store_true",
+        help="instead: start the server and a headless Chromium that drags the master at 20 Hz "
+        "for --seconds (default 10): engine period error, graphics rate, drag latency",
+    )
+    bench.add_argument(
         "--filters",
         action="store_true",
         help="instead: each motion filter on the standard tremor signal (jitter removed, delay, "
@@ -297,7 +303,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"telehaptics serve: error: {err}", file=sys.stderr)
             return 2
     try:
-        if args.command == "bench" and args.filters:
+        if args.command == "bench" and args.ui:
+            from web.bench_ui import run_ui_bench, ui_table
+
+            robot_spec(args.robot)
+            result, table = run_ui_bench(args.robot, args.seconds, fifo=True), ui_table
+        elif args.command == "bench" and args.filters:
             from teleop.bench_filters import filter_table, run_filter_bench
 
             robot_spec(args.robot)

@@ -1,0 +1,99 @@
+"""Driving the page with Debian's Chromium through Playwright (bench --ui and the browser tests).
+
+Never a downloaded browser build: `executable_path` is the system's chromium, with a fresh
+profile and the flags this machine's closed network needs. WebGL runs in SwiftShader.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+CHROMIUM_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+
+
+def launch(playwright: Any, profile_dir: Path, width: int = 1280, height: int = 800) -> Any:
+    """A persistent Chromium context on a fresh profile."""
+    if not Path(CHROMIUM).exists():
+        raise FileNotFoundError("Debian's chromium is not installed: apt-get install chromium")
+    return playwright.chromium.launch_persistent_context(
+        str(profile_dir),
+        executable_path=CHROMIUM,
+        args=CHROMIUM_FLAGS,
+        headless=True,
+        viewport={"width": width, "height": height},
+    )
+
+
+def project(point, camera_position, look_at, fov_rad: float, width: float, height: float):
+    """Pixel (x, y) of a world point for a camera looking at `look_at` with +z up."""
+    c, p = np.asarray(camera_position, float), np.asarray(point, float)
+    f = np.asarray(look_at, float) - c
+    f /= np.linalg.norm(f)
+    r = np.cross(f, [0.0, 0.0, 1.0])
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    d = p - c
+    t = math.tan(fov_rad / 2)
+    x_ndc = (d @ r) / ((d @ f) * t * (width / height))
+    y_ndc = (d @ u) / ((d @ f) * t)
+    return (x_ndc + 1) / 2 * width, (1 - y_ndc) / 2 * height
+
+
+def wait_until(predicate: Callable[[], Any], timeout_s: float, what: str) -> Any:
+    """Polls `predicate` until it returns something truthy; raises naming `what`."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise TimeoutError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def open_page(context: Any, app: Any, timeout_s: float = 60.0) -> Any:
+    """Opens the app's page and waits for its canvas and its client."""
+    page = context.new_page()
+    page.goto(f"http://127.0.0.1:{app.config.web.port}")
+    page.wait_for_selector("canvas", timeout=timeout_s * 1000)
+    wait_until(lambda: app.server.get_clients(), timeout_s, "the browser to connect")
+    return page
+
+
+def grab_y_arrow(page: Any, app: Any) -> tuple[float, float]:
+    """Points the camera along -x at the target and returns the pixel of the gizmo's +y arrow.
+
+    On screen +y is then to the right, so a mouse move of +dx pixels drags the target along +y.
+    """
+    anchor = np.array(app.anchor)
+    client = next(iter(app.server.get_clients().values()))
+    camera = anchor + np.array([0.6, 0.0, 0.0])
+    client.camera.position = tuple(camera)
+    client.camera.look_at = tuple(anchor)
+    page.wait_for_timeout(3000)  # let the camera and the gizmo settle in the page
+    box = page.locator("canvas").first.bounding_box()
+    x, y = project(
+        anchor + np.array([0.0, 0.08, 0.0]),
+        camera,
+        anchor,
+        client.camera.fov,
+        box["width"],
+        box["height"],
+    )
+    return box["x"] + x, box["y"] + y
