@@ -9,7 +9,9 @@ touches physics.
 
 from __future__ import annotations
 
+import contextlib
 import queue
+import sys
 import threading
 import time
 import warnings
@@ -71,7 +73,9 @@ class TeleopApp:
         self.graphics_hz = 0.0
         self.drag_events = 0
         self.engine = Engine(config, engine)
-        self.server = viser.ViserServer(host=config.web.host, port=config.web.port, verbose=False)
+        # viser prints its banner on stdout; headless commands keep stdout for their JSON.
+        with contextlib.redirect_stdout(sys.stderr):
+            self.server = viser.ViserServer(host=config.web.host, port=config.web.port)
         self.server.scene.set_up_direction("+z")
         self._urdf: ViserUrdf | None = None
         self._history: deque[tuple[float, ...]] = deque(maxlen=round(PLOT_SECONDS * PLOT_HZ))
@@ -368,5 +372,6 @@ class TeleopApp:
         """Stops the loop, the server and the engine."""
         self._stop.set()
         self._thread.join(timeout=2.0)
-        self.server.stop()
+        with contextlib.redirect_stdout(sys.stderr):
+            self.server.stop()
         self.engine.stop()

@@ -296,6 +296,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         The process exit code: 0 on success, 2 for bad input (the error names what is wrong).
     """
     args = _parser().parse_args(argv)
+    out = sys.stdout
+    if getattr(args, "json", False):
+        # Libraries print (viser's connection log, for one): with --json, stdout carries exactly
+        # one JSON object, so everything else goes to stderr while the command runs.
+        sys.stdout = sys.stderr
+    try:
+        return _main(args, out)
+    finally:
+        sys.stdout = out
+
+
+def _main(args: argparse.Namespace, out: Any) -> int:
+    """Runs the parsed command; results go to `out`."""
     if args.command == "serve":
         try:
             return _serve(args)
@@ -334,12 +347,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             if not args.tolerance >= 0:
                 raise ValueError(f"replay: --tolerance must be >= 0, got {args.tolerance}")
             result, table = replay_file(args.file, args.tolerance), _replay_table
-        print(json.dumps(result) if args.json else table(result))
+        print(json.dumps(result) if args.json else table(result), file=out)
         if args.command == "replay" and not result["ok"]:
             return 1
     except _EXPECTED_ERRORS as err:
         if args.json:
-            print(json.dumps({"error": str(err), "type": type(err).__name__}))
+            print(json.dumps({"error": str(err), "type": type(err).__name__}), file=out)
         else:
             print(f"telehaptics {args.command}: error: {err}", file=sys.stderr)
         return 2
