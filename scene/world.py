@@ -84,6 +84,26 @@ def layout_for(robot: RobotModel, scene: SceneConfig) -> WorldLayout:
     )
 
 
+def preset_boxes(
+    layout: WorldLayout, scene: SceneConfig
+) -> list[tuple[str, tuple[float, float, float], tuple[float, float, float], str]]:
+    """The preset's objects on the table: (name, centre, half extents, material name).
+
+    "block" is one block; "slabs" fills the block's footprint with a row of slabs along +y in
+    `slab_materials` order (seed 000: wood, silica gel, foam, sponge).
+    """
+    if scene.preset == "block":
+        return [("block", layout.block_center_m, layout.block_half_extents_m, scene.block_material)]
+    bx, by, bz = layout.block_half_extents_m
+    cx, cy, cz = layout.block_center_m
+    n = len(scene.slab_materials)
+    width = 2.0 * by / n
+    return [
+        (f"slab_{i}_{name}", (cx, cy - by + (i + 0.5) * width, cz), (bx, 0.5 * width, bz), name)
+        for i, name in enumerate(scene.slab_materials)
+    ]
+
+
 class PhysicsWorld:
     """Owns one pybullet DIRECT client holding the scene and the robot under torque control.
 
@@ -130,12 +150,8 @@ class PhysicsWorld:
         lay = self.layout
         wood = get_material("wood", scene.material_set)
         self.add_box("table", lay.table_center_m, lay.table_half_extents_m, wood)
-        if scene.preset == "block":
-            self.add_box(
-                "block", lay.block_center_m, lay.block_half_extents_m, self._preset_materials[0]
-            )
-        else:
-            self._add_slabs()
+        for name, center, half, material_name in preset_boxes(lay, scene):
+            self.add_box(name, center, half, get_material(material_name, scene.material_set))
         self.robot_body = p.loadURDF(
             str(self.robot.urdf_path),
             useFixedBase=True,
@@ -145,16 +161,6 @@ class PhysicsWorld:
         self.body_names[self.robot_body] = self.robot.name
         self._map_robot()
         self.reset(self.robot.home_q_rad)
-
-    def _add_slabs(self) -> None:
-        """Slabs in a row along +y filling the block's footprint, in `slab_materials` order."""
-        lay, n = self.layout, len(self._preset_materials)
-        bx, by, bz = lay.block_half_extents_m
-        cx, cy, cz = lay.block_center_m
-        width = 2.0 * by / n
-        for i, material in enumerate(self._preset_materials):
-            y = cy - by + (i + 0.5) * width
-            self.add_box(f"slab_{i}_{material.name}", (cx, y, cz), (bx, 0.5 * width, bz), material)
 
     def add_box(
         self,

@@ -28,7 +28,7 @@ from haptics.config import CONTACT_MODEL_CHOICES
 from scene.config import RobotConfig
 from scene.materials import MATERIAL_NAMES, get_material
 from scene.robots import ROBOT_NAMES, load_robot, tool_pose
-from scene.world import layout_for
+from scene.world import PRESETS, layout_for, preset_boxes
 from teleop.config import Config
 from teleop.engine import MODELS, Engine, EngineConfig
 from teleop.engine import field as snap_field
@@ -83,6 +83,9 @@ class TeleopApp:
         self._build_gui()
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
+        self._script: Any = None  # a scripted session playing into the page, and its start time
+        self._script_start = 0.0
+        self._script_events: list = []
         self._thread = threading.Thread(target=self._loop, name="graphics", daemon=True)
         self._thread.start()
 
@@ -107,13 +110,19 @@ class TeleopApp:
             dimensions=tuple(2 * h for h in layout.table_half_extents_m),
             position=layout.table_center_m,
         )
-        material = get_material(config.scene.block_material, config.scene.material_set)
-        scene.add_box(
-            "/world/block",
-            color=tuple(int(255 * c) for c in material.color_rgb),
-            dimensions=tuple(2 * h for h in layout.block_half_extents_m),
-            position=layout.block_center_m,
-        )
+        for handle in getattr(self, "_object_nodes", []):
+            handle.remove()
+        self._object_nodes = []
+        for name, center, half, material_name in preset_boxes(layout, config.scene):
+            material = get_material(material_name, config.scene.material_set)
+            self._object_nodes.append(
+                scene.add_box(
+                    f"/world/{name}",
+                    color=tuple(int(255 * c) for c in material.color_rgb),
+                    dimensions=tuple(2 * h for h in half),
+                    position=center,
+                )
+            )
         self.target = scene.add_transform_controls(
             "/target",
             scale=0.12,
@@ -131,6 +140,9 @@ class TeleopApp:
             shaft_radius=0.004,
             head_radius=0.01,
             head_length=0.02,
+        )
+        self.offset_line = scene.add_line_segments(
+            "/handle_offset", np.zeros((1, 2, 3)), (60, 140, 255), thickness=0.002
         )
         self.feedback_arrow = scene.add_arrows(
             "/feedback_force",
@@ -150,6 +162,9 @@ class TeleopApp:
         with gui.add_folder("Robot and scene"):
             self.robot_dropdown = gui.add_dropdown(
                 "Robot", ROBOT_NAMES, initial_value=cfg.robot.name
+            )
+            self.preset_dropdown = gui.add_dropdown(
+                "Scene", PRESETS, initial_value=cfg.scene.preset
             )
             self.material_dropdown = gui.add_dropdown(
                 "Block material", MATERIAL_NAMES, initial_value=cfg.scene.block_material
@@ -199,6 +214,7 @@ class TeleopApp:
             )
         )
         reset.on_click(lambda _: put(("reset", None)))
+        self.preset_dropdown.on_update(lambda _: put(("preset", self.preset_dropdown.value)))
 
         def setting(key: str, getter):
             return lambda _: put(("set", {key: getter()}))
@@ -219,6 +235,10 @@ class TeleopApp:
                 self.intent.controller = event.client.client_id if event.client else None
 
         take.on_click(take_control)
+
+    def play(self, script: Any) -> None:
+        """Plays a scripted session's master path and events into the page (instead of drags)."""
+        self.intent.commands.put(("play", script))
 
     # -- callbacks: record intent only ------------------------------------------------------
 
@@ -254,16 +274,27 @@ class TeleopApp:
                 kind, payload = self.intent.commands.get_nowait()
             except queue.Empty:
                 break
-            if kind == "robot":
-                self.engine.switch_robot(payload)
-                self.config = replace(self.config, robot=RobotConfig(name=payload))
+            if kind in ("robot", "preset"):
+                if kind == "robot":
+                    self.engine.switch_robot(payload)
+                    self.config = replace(self.config, robot=RobotConfig(name=payload))
+                else:
+                    self.engine.send("set", {"scene.preset": payload})
+                    self.config = replace(
+                        self.config, scene=replace(self.config.scene, preset=payload)
+                    )
                 self._build_scene(self.config)
                 with self.intent.lock:
                     self.intent.target_world_m = None
+            elif kind == "play":
+                self._script, self._script_start = payload, now
+                self._script_events = sorted(payload.events, key=lambda te: te[0])
             else:
                 self.engine.send(kind, payload)
         if now - last_sent < 1.0 / TARGET_HZ:
             return last_sent
+        if self._script is not None:
+            return self._forward_script(now)
         with self.intent.lock:
             controller, target = self.intent.controller, self.intent.target_world_m
             event_time, self.intent.target_time = self.intent.target_time, None
@@ -274,6 +305,18 @@ class TeleopApp:
             self.engine.send("target", {"m": master.tolist(), "t": event_time})
             return now
         return last_sent
+
+    def _forward_script(self, now: float) -> float:
+        """The playing script's target (and due events) at 20 Hz, as a browser would send them."""
+        from teleop.events import event_to_dict
+
+        t = now - self._script_start
+        while self._script_events and self._script_events[0][0] <= t:
+            self.engine.send("event", event_to_dict(self._script_events.pop(0)[1]))
+        self.engine.send("target", {"m": self._script.master_path.target_m(t).tolist(), "t": None})
+        if t > self._script.duration_s:
+            self._script = None  # done: the drag target drives again
+        return now
 
     def _draw(self, snap: np.ndarray) -> None:
         nq = int(snap_field(snap, "nq")[0])
@@ -290,6 +333,10 @@ class TeleopApp:
             [[point, point + 0.01 * force]] if in_contact else [[point, point]]
         )
         self.feedback_arrow.points = np.array([[handle_world, handle_world + 0.01 * feedback]])
+        # The offset between the operator's target and the handle it pulls: contact pushes the
+        # handle off the target (with a device master), and this line shows by how much.
+        target_world = self.anchor + scale * snap_field(snap, "master_target_m")
+        self.offset_line.points = np.array([[target_world, handle_world]])
 
     def _status(self, snap: np.ndarray) -> str:
         def f(name: str) -> float:

@@ -122,6 +122,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     serve.add_argument("--port", type=int, default=8080, help="port (default 8080)")
     serve.add_argument(
+        "--script",
+        metavar="FILE",
+        help="play a scripted session (TOML, see scenarios/) into the page; its settings apply",
+    )
+    serve.add_argument(
         "--device-master",
         action="store_true",
         help="simulate the master device and the operator's hand (the handle is "
@@ -267,11 +272,19 @@ def _serve(args: argparse.Namespace) -> int:
 
     robot_spec(args.robot)
     config = Config(robot=RobotConfig(name=args.robot), web=WebConfig(args.host, args.port))
+    script = None
+    if args.script:
+        from teleop.scripted import load_script
+
+        script = load_script(args.script)
+        config = replace(script.config, web=WebConfig(args.host, args.port))
     if args.device_master:
         config = replace(config, teleop=replace(config.teleop, master=MasterConfig(kind="device")))
     from web.app import TeleopApp
 
     app = TeleopApp(config)
+    if script is not None:
+        app.play(script)
     print(f"telehaptics serve: open http://{args.host}:{args.port} (Ctrl-C stops)", flush=True)
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))

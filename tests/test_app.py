@@ -1,0 +1,54 @@
+"""The viser app without a browser: a scripted session played into the page drives the engine."""
+
+from __future__ import annotations
+
+import socket
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from teleop.config import WebConfig
+from teleop.engine import EngineConfig, field
+from teleop.scripted import load_script
+from web.app import TeleopApp
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_a_script_played_into_the_page_presses_the_block() -> None:
+    script = load_script(ROOT / "scenarios/press_block.toml")
+    config = replace(script.config, web=WebConfig("127.0.0.1", _free_port()))
+    app = TeleopApp(config, EngineConfig(realtime_priority=False))
+    try:
+        app.play(script)
+        deadline = time.monotonic() + 20.0
+        pressed = 0.0
+        while time.monotonic() < deadline and pressed < 5.0:
+            pressed = max(pressed, float(field(app.engine.snapshot(), "normal_force_n")[0]))
+            time.sleep(0.02)
+        assert pressed >= 5.0, "the scripted press never reached the block"
+        assert not app.state()["held"]  # the script's 20 Hz targets keep the watchdog quiet
+    finally:
+        app.stop()
+    assert not app.engine.alive()
+
+
+def test_a_non_loopback_host_warns_that_anyone_can_drive() -> None:
+    import warnings
+
+    from teleop.config import Config
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        app = TeleopApp(
+            replace(Config(), web=WebConfig("0.0.0.0", _free_port())),
+            EngineConfig(realtime_priority=False),
+        )
+        app.stop()
+    assert any("anyone who can reach port" in str(w.message) for w in caught)
