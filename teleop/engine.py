@@ -32,6 +32,7 @@ from teleop.config import Config
 from teleop.config_io import apply_overrides, config_from_dict, config_to_dict
 from teleop.events import Hold, event_from_dict
 from teleop.master.sources import SampleStream
+from teleop.recording import Recorder
 from teleop.runtime import DeadlineGrid, MonotonicClock
 from teleop.session import Session, StepSnapshot
 
@@ -74,6 +75,7 @@ _FIELDS: tuple[tuple[str, int], ...] = (
     ("drag_latency_p50_ms", 1),
     ("drag_latency_p99_ms", 1),
     ("drag_samples", 1),
+    ("recording", 1),
 )
 LAYOUT: dict[str, tuple[int, int]] = {}
 _offset = 0
@@ -236,6 +238,7 @@ def _run(conn: Any, writer: _Writer, config: Config, engine: EngineConfig, sched
     # slave's target starts moving to it) delay/dt steps later; measured from the UI's event time.
     delay_steps = round(config.teleop.master.stream_delay_s / config.scene.dt_s)
     pending: deque[tuple[int, float]] = deque()
+    recorder: Recorder | None = None
     latencies: deque[float] = deque(maxlen=500)
     try:
         while True:
@@ -267,6 +270,20 @@ def _run(conn: Any, writer: _Writer, config: Config, engine: EngineConfig, sched
                     rebuild = apply_overrides(config, payload, "engine settings")
                 elif kind == "reset":
                     rebuild = config
+                elif kind == "record":
+                    # Start (a path) or stop (None) recording; the file is written as it runs.
+                    if recorder is not None:
+                        recorder.close()
+                        conn.send(
+                            ("recorded", {"path": str(recorder.path), "ticks": recorder.ticks})
+                        )
+                        recorder = None
+                    if payload:
+                        # A recording starts a fresh session (step 0, home pose) so that it
+                        # replays exactly like a scripted one.
+                        recorder = Recorder(payload, config, {"source": "browser session"})
+                        rebuild = config
+                        conn.send(("recording", {"path": str(recorder.path)}))
             if rebuild is not None:
                 session.close()
                 config = rebuild
@@ -298,9 +315,14 @@ def _run(conn: Any, writer: _Writer, config: Config, engine: EngineConfig, sched
                         drag_latency_p99_ms=p99,
                         drag_samples=len(latencies),
                     )
+            values["recording"] = 0.0 if recorder is None else 1.0
             writer.write(values)
+            if recorder is not None:
+                recorder.write(snapshot)
             grid.advance()
     finally:
+        if recorder is not None:
+            recorder.close()
         session.close()
 
 
@@ -393,8 +415,10 @@ class Engine:
                 break
             if kind == "error":
                 self.error = payload
-            elif kind in ("ready", "rebuilt"):
+            elif kind in ("ready", "rebuilt", "recording"):
                 self.info.update(payload)
+            elif kind == "recorded":
+                self.info.update(last_recording=payload)
         if self.error is None and not self.process.is_alive():
             self.error = f"engine process exited (code {self.process.exitcode})"
         return self.error

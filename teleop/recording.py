@@ -232,8 +232,8 @@ def read_recording(path: str | Path) -> Recording:
     if header is None:
         raise RecordingError(f"recording {path}: no telehaptics header (not a telehaptics file)")
     steps = [t["step"] for t in ticks]
-    if steps != list(range(len(steps))):
-        raise RecordingError(f"recording {path}: ticks are not consecutive from step 0")
+    if steps and steps != list(range(steps[0], steps[0] + len(steps))):
+        raise RecordingError(f"recording {path}: ticks are not consecutive")
     try:
         config = config_from_dict(header["config"])
     except (KeyError, ValueError) as err:

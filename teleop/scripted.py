@@ -291,6 +291,11 @@ def replay(recording: Recording, tolerance: float = 0.0) -> dict[str, Any]:
     """
     if not recording.ticks:
         raise ValueError(f"replay {recording.path}: the recording holds no ticks")
+    if recording.ticks[0]["step"] != 0:
+        raise ValueError(
+            f"replay {recording.path}: it starts at step {recording.ticks[0]['step']}, mid-session;"
+            " only a recording from a session's start can be re-run"
+        )
     config = recording.config
     source = RecordedSource([t["raw_target_m"] for t in recording.ticks], config.scene.dt_s)
     events: dict[int, list[Event]] = {}

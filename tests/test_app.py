@@ -52,3 +52,16 @@ def test_a_non_loopback_host_warns_that_anyone_can_drive() -> None:
         )
         app.stop()
     assert any("anyone who can reach port" in str(w.message) for w in caught)
+
+
+def test_scripts_and_recordings_load_as_playables(tmp_path) -> None:
+    import pytest
+
+    from web.app import load_playable
+
+    script = load_playable(str(ROOT / "scenarios/tap_obstacle.toml"))
+    assert script.duration_s == 3.0 and len(script.events) == 1
+    recording = load_playable(str(ROOT / "tests/golden/tap_obstacle.mcap"))
+    assert recording.duration_s == 3.0 and recording.events[0][1].kind == "obstacle"
+    with pytest.raises(ValueError, match=r"nothing\.mcap"):
+        load_playable(str(tmp_path / "nothing.mcap"))

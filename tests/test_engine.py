@@ -99,3 +99,24 @@ def test_a_bad_config_fails_at_start_with_the_engines_error() -> None:
     bad = replace(Config(), scene=replace(Config().scene, block_material="unobtainium"))
     with pytest.raises(EngineError, match="unobtainium"):
         Engine(bad, EngineConfig(realtime_priority=False))
+
+
+def test_the_engine_records_a_replayable_session(engine: Engine, tmp_path) -> None:
+    from teleop.recording import read_recording
+
+    path = tmp_path / "browser.mcap"
+    engine.send("record", str(path))
+    for k in range(20):
+        engine.send("target", [0.0, 0.0002 * k, 0.0])
+        time.sleep(0.05)
+    assert field(engine.snapshot(), "recording")[0] == 1.0
+    engine.send("record", None)
+    _wait(engine, "recording", lambda r: r[0] == 0.0)
+    recording = read_recording(path)
+    assert len(recording.ticks) > 500 and not recording.truncated
+    assert recording.header["provenance"]["source"] == "browser session"
+    # A live session's recording re-runs bit for bit, like a scripted one.
+    from teleop.scripted import replay
+
+    report = replay(recording, tolerance=0.0)
+    assert report["ok"], report["deviation"]

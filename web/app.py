@@ -17,6 +17,7 @@ import time
 import warnings
 from collections import deque
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -39,6 +40,35 @@ TARGET_HZ = 20.0  # drags reach the engine at most this often (viser throttles t
 PLOT_SECONDS = 5.0
 PLOT_HZ = 10.0
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
+
+@dataclass(frozen=True)
+class Playable:
+    """What the page can play: a master path over time, events, a name and a duration."""
+
+    name: str
+    master_path: Any  # has target_m(t_s)
+    events: tuple
+    duration_s: float
+
+
+def load_playable(path: str) -> Playable:
+    """A scripted session (.toml) or a recording (.mcap) as something the page can play.
+
+    Raises:
+        ValueError: naming the file and what is wrong.
+    """
+    from teleop.recording import read_recording
+    from teleop.scripted import RecordedSource, load_script
+
+    if path.endswith(".mcap"):
+        rec = read_recording(path)
+        dt = rec.config.scene.dt_s
+        source = RecordedSource([t["raw_target_m"] for t in rec.ticks], dt)
+        events = tuple((step * dt, e) for step, e in rec.events)
+        return Playable(Path(path).name, source, events, len(rec.ticks) * dt)
+    script = load_script(path)
+    return Playable(script.name, script.master_path, script.events, script.duration_s)
 
 
 @dataclass
@@ -72,6 +102,7 @@ class TeleopApp:
         self._stop = threading.Event()
         self.graphics_hz = 0.0
         self.drag_events = 0
+        self.notice = ""  # the last message for the status line (a file played, an error)
         self.engine = Engine(config, engine)
         # viser prints its banner on stdout; headless commands keep stdout for their JSON.
         with contextlib.redirect_stdout(sys.stderr):
@@ -187,6 +218,13 @@ class TeleopApp:
             scale = gui.add_slider("Scale", 0.25, 4.0, 0.25, cfg.teleop.mapping.scale)
             clutch = gui.add_checkbox("Clutch (hold to index)", False)
             take = gui.add_button("Take control")
+        with gui.add_folder("Record and play"):
+            self.record_path = gui.add_text(
+                "Record to", f"out/recordings/session-{int(time.time())}.mcap"
+            )
+            record = gui.add_checkbox("Recording", False)
+            self.play_path = gui.add_text("Play file", "scenarios/press_block.toml")
+            play = gui.add_button("Play script or recording")
         self.plot = gui.add_uplot(
             data=(np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2)),
             series=(
@@ -235,6 +273,10 @@ class TeleopApp:
                 self.intent.controller = event.client.client_id if event.client else None
 
         take.on_click(take_control)
+        record.on_update(
+            lambda _: put(("record", self.record_path.value if record.value else None))
+        )
+        play.on_click(lambda _: put(("play_file", self.play_path.value)))
 
     def play(self, script: Any) -> None:
         """Plays a scripted session's master path and events into the page (instead of drags)."""
@@ -289,6 +331,14 @@ class TeleopApp:
             elif kind == "play":
                 self._script, self._script_start = payload, now
                 self._script_events = sorted(payload.events, key=lambda te: te[0])
+            elif kind == "play_file":
+                try:
+                    self._script = load_playable(payload)
+                except ValueError as err:  # a bad file is reported in the page, nothing stops
+                    self.notice = f"cannot play {payload}: {err}"
+                    continue
+                self._script_start = now
+                self._script_events = sorted(self._script.events, key=lambda te: te[0])
             else:
                 self.engine.send(kind, payload)
         if now - last_sent < 1.0 / TARGET_HZ:
@@ -315,6 +365,7 @@ class TeleopApp:
             self.engine.send("event", event_to_dict(self._script_events.pop(0)[1]))
         self.engine.send("target", {"m": self._script.master_path.target_m(t).tolist(), "t": None})
         if t > self._script.duration_s:
+            self.notice = f"played {self._script.name}"
             self._script = None  # done: the drag target drives again
         return now
 
@@ -352,6 +403,12 @@ class TeleopApp:
             f"contact: {model}, normal {f('normal_force_n'):.2f} N, "
             f"penetration {1e3 * f('penetration_m'):.2f} mm",
         ]
+        if f("recording"):
+            lines.append(f"recording to `{self.engine.info.get('path', '?')}`")
+        if self._script is not None:
+            lines.append(f"playing {self._script.name}")
+        if self.notice:
+            lines.append(self.notice)
         if error:
             lines.append(f"**engine failed:** `{error.splitlines()[-1]}`")
         return "  \n".join(lines)

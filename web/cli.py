@@ -284,7 +284,9 @@ def _serve(args: argparse.Namespace) -> int:
 
     app = TeleopApp(config)
     if script is not None:
-        app.play(script)
+        from web.app import Playable
+
+        app.play(Playable(script.name, script.master_path, script.events, script.duration_s))
     print(f"telehaptics serve: open http://{args.host}:{args.port} (Ctrl-C stops)", flush=True)
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
