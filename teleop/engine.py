@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from scene.robots import ROBOT_NAMES
+from scene.robots import ROBOT_NAMES, robot_spec
 from teleop.config import Config
 from teleop.config_io import apply_overrides, config_from_dict, config_to_dict
 from teleop.events import Hold, event_from_dict
@@ -76,6 +76,7 @@ _FIELDS: tuple[tuple[str, int], ...] = (
     ("drag_latency_p99_ms", 1),
     ("drag_samples", 1),
     ("recording", 1),
+    ("rejected_commands", 1),
 )
 LAYOUT: dict[str, tuple[int, int]] = {}
 _offset = 0
@@ -233,7 +234,7 @@ def _run(conn: Any, writer: _Writer, config: Config, engine: EngineConfig, sched
     late_us = config.teleop.runtime.late_threshold_s * 1e6
     last_target_wall = time.monotonic()
     holding = False
-    counters = {"watchdog_holds": 0, "rebuilds": 0, "targets_received": 0}
+    counters = {"watchdog_holds": 0, "rebuilds": 0, "targets_received": 0, "rejected_commands": 0}
     # Drag latency: a sample pushed at step k is reached by the upsampled target (and so the
     # slave's target starts moving to it) delay/dt steps later; measured from the UI's event time.
     delay_steps = round(config.teleop.master.stream_delay_s / config.scene.dt_s)
@@ -249,41 +250,27 @@ def _run(conn: Any, writer: _Writer, config: Config, engine: EngineConfig, sched
                 kind, payload = conn.recv()
                 if kind == "stop":
                     return
-                if kind == "target":
-                    xyz, event_time = (
-                        (payload["m"], payload.get("t"))
-                        if isinstance(payload, dict)
-                        else (payload, None)
+                try:
+                    rebuild, recorder, holding = _command(
+                        kind,
+                        payload,
+                        session,
+                        stream,
+                        config,
+                        recorder,
+                        holding,
+                        rebuild,
+                        conn,
+                        pending,
+                        delay_steps,
+                        counters,
                     )
-                    if stream.push(session.t_s, xyz) and event_time is not None:
-                        pending.append((session.step_index + delay_steps, event_time))
-                    counters["targets_received"] += 1
+                except (ValueError, TypeError, KeyError, OSError) as err:
+                    # Bad input is refused and reported; the engine and the session go on.
+                    counters["rejected_commands"] += 1
+                    conn.send(("rejected", {"command": kind, "error": str(err)}))
+                if kind == "target":
                     last_target_wall = time.monotonic()
-                    if holding:
-                        session.command(Hold(False))
-                        holding = False
-                elif kind == "event":
-                    session.command(event_from_dict(payload))
-                elif kind == "robot":
-                    rebuild = replace(config, robot=replace(config.robot, name=payload))
-                elif kind == "set":
-                    rebuild = apply_overrides(config, payload, "engine settings")
-                elif kind == "reset":
-                    rebuild = config
-                elif kind == "record":
-                    # Start (a path) or stop (None) recording; the file is written as it runs.
-                    if recorder is not None:
-                        recorder.close()
-                        conn.send(
-                            ("recorded", {"path": str(recorder.path), "ticks": recorder.ticks})
-                        )
-                        recorder = None
-                    if payload:
-                        # A recording starts a fresh session (step 0, home pose) so that it
-                        # replays exactly like a scripted one.
-                        recorder = Recorder(payload, config, {"source": "browser session"})
-                        rebuild = config
-                        conn.send(("recording", {"path": str(recorder.path)}))
             if rebuild is not None:
                 session.close()
                 config = rebuild
@@ -299,6 +286,11 @@ def _run(conn: Any, writer: _Writer, config: Config, engine: EngineConfig, sched
                 session.command(Hold(True))
                 holding = True
                 counters["watchdog_holds"] += 1
+            try:
+                session.apply_events()
+            except ValueError as err:  # an event naming an object or material that isn't there
+                counters["rejected_commands"] += 1
+                conn.send(("rejected", {"command": "event", "error": str(err)}))
             snapshot = session.step(session.dt_s)
             stats.add(start, lateness)
             while pending and pending[0][0] <= snapshot.step:
@@ -324,6 +316,56 @@ def _run(conn: Any, writer: _Writer, config: Config, engine: EngineConfig, sched
         if recorder is not None:
             recorder.close()
         session.close()
+
+
+def _command(
+    kind,
+    payload,
+    session,
+    stream,
+    config,
+    recorder,
+    holding,
+    rebuild,
+    conn,
+    pending,
+    delay_steps,
+    counters,
+):
+    """Handles one command; returns (rebuild config or None, recorder, holding)."""
+    if kind == "target":
+        xyz, event_time = (
+            (payload["m"], payload.get("t")) if isinstance(payload, dict) else (payload, None)
+        )
+        if stream.push(session.t_s, xyz) and event_time is not None:
+            pending.append((session.step_index + delay_steps, event_time))
+        counters["targets_received"] += 1
+        if holding:
+            session.command(Hold(False))
+            holding = False
+    elif kind == "event":
+        session.command(event_from_dict(payload))
+    elif kind == "robot":
+        rebuild = replace(config, robot=replace(config.robot, name=robot_spec(payload).name))
+    elif kind == "set":
+        rebuild = apply_overrides(config, payload, "engine settings")
+    elif kind == "reset":
+        rebuild = config
+    elif kind == "record":
+        # Start (a path) or stop (None) recording; the file is written as it runs. The new file
+        # is opened first: if that fails, nothing has changed.
+        new = Recorder(payload, config, {"source": "browser session"}) if payload else None
+        if recorder is not None:
+            recorder.close()
+            conn.send(("recorded", {"path": str(recorder.path), "ticks": recorder.ticks}))
+        recorder = new
+        if new is not None:
+            # A fresh session (step 0, home pose), so the recording replays like a script.
+            rebuild = config
+            conn.send(("recording", {"path": str(new.path)}))
+    else:
+        raise ValueError(f"unknown command {kind!r}")
+    return rebuild, recorder, holding
 
 
 class Engine:
@@ -359,6 +401,7 @@ class Engine:
         child.close()
         self.error: str | None = None
         self.info: dict[str, Any] = {}
+        self.rejected: list[dict[str, Any]] = []  # commands the engine refused, with why
         self._wait_for("ready", start_timeout_s)
 
     def _wait_for(self, kind: str, timeout_s: float) -> dict[str, Any]:
@@ -419,6 +462,8 @@ class Engine:
                 self.info.update(payload)
             elif kind == "recorded":
                 self.info.update(last_recording=payload)
+            elif kind == "rejected":
+                self.rejected.append(payload)
         if self.error is None and not self.process.is_alive():
             self.error = f"engine process exited (code {self.process.exitcode})"
         return self.error

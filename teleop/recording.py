@@ -112,8 +112,11 @@ class Recorder:
 
     def __init__(self, path: str | Path, config: Config, provenance: dict[str, Any]) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        except OSError as err:
+            raise OSError(f"cannot record to {self.path}: {err.strerror or err}") from err
         self._writer = Writer(self._file, chunk_size=_CHUNK_BYTES)
         self._writer.start(profile="", library="telehaptics")
         header = {

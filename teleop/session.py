@@ -139,6 +139,7 @@ class Session:
             self.world.close()
             raise
         self._pending: deque[Event] = deque()
+        self._applied: tuple[Event, ...] = ()  # applied by apply_events, reported by step
         self._clutch = False
         self._held = False
         self._fade = 1.0  # feedback gain: falls to 0 within FADE_S of a hold, rises after it
@@ -155,6 +156,15 @@ class Session:
     def command(self, event: Event) -> None:
         """Records intent (clutch, material change, obstacle); the next tick applies it."""
         self._pending.append(event)
+
+    def apply_events(self) -> None:
+        """Applies queued events now (before `step`), so that a bad one raises here, naming it,
+        and is dropped, while the tick itself still runs (the engine relies on this)."""
+        try:
+            self._applied += self._apply_events()
+        except ValueError:
+            self._pending.clear()
+            raise
 
     def _apply_events(self) -> tuple[Event, ...]:
         """Applies queued events at the start of a tick; a bad one raises, naming it."""
@@ -201,7 +211,7 @@ class Session:
         t_s = self.t_s
         dt = self.dt_s
         t0 = clock()
-        events = self._apply_events()
+        events, self._applied = self._applied + self._apply_events(), ()
         # 1. read the master: the operator's target (non-finite ones refused, the last valid one
         #    held), then the device handle pulled toward it and pushed by last tick's feedback
         raw = self.source.target_m(t_s)

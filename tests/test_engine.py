@@ -70,15 +70,25 @@ def test_seqlock_reader_refuses_a_torn_write() -> None:
         read_snapshot(buf, retries=5)
 
 
-def test_an_engine_failure_is_reported_and_nothing_is_left_running() -> None:
+def test_bad_commands_are_refused_and_the_engine_keeps_running() -> None:
     e = Engine(Config(), EngineConfig(realtime_priority=False))
     pid = e.process.pid
     e.send("event", {"kind": "material", "object": "nowhere", "material": "steel"})
+    e.send("set", {"haptics.ramp_t0_s": "fast"})
+    e.send("robot", "ur5")
+    e.send("record", "/proc/no/such/dir/x.mcap")
+    e.send("teleport", None)
     deadline = time.monotonic() + 10
-    while e.poll_error() is None and time.monotonic() < deadline:
+    while len(e.rejected) < 5 and time.monotonic() < deadline:
+        assert e.poll_error() is None
         time.sleep(0.05)
-    error = e.poll_error()
-    assert error is not None and "nowhere" in error
+    errors = " | ".join(r["error"] for r in e.rejected)
+    for needle in ("nowhere", "ramp_t0_s", "ur5", "/proc/no/such", "teleport"):
+        assert needle in errors
+    step = field(e.snapshot(), "step")[0]
+    time.sleep(0.2)
+    assert field(e.snapshot(), "step")[0] > step  # still ticking
+    assert field(e.snapshot(), "rejected_commands")[0] == 5
     e.stop()
     assert not e.alive()
     with pytest.raises(ProcessLookupError):

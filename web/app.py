@@ -407,6 +407,9 @@ class TeleopApp:
             lines.append(f"recording to `{self.engine.info.get('path', '?')}`")
         if self._script is not None:
             lines.append(f"playing {self._script.name}")
+        if self.engine.rejected:
+            last = self.engine.rejected[-1]
+            lines.append(f"refused {last['command']}: {last['error']}")
         if self.notice:
             lines.append(self.notice)
         if error:
