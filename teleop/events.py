@@ -37,6 +37,15 @@ class SetMaterial:
 
 
 @dataclass(frozen=True)
+class SetFriction:
+    """Change one object's Coulomb coefficient (its material otherwise stays)."""
+
+    object: str
+    mu: float
+    kind: str = "friction"
+
+
+@dataclass(frozen=True)
 class AddObstacle:
     """An obstacle appears: a box of `material`, centre and size in metres (world frame)."""
 
@@ -47,11 +56,12 @@ class AddObstacle:
     kind: str = "obstacle"
 
 
-Event = Clutch | Hold | SetMaterial | AddObstacle
+Event = Clutch | Hold | SetMaterial | SetFriction | AddObstacle
 EVENT_KINDS: dict[str, type] = {
     "clutch": Clutch,
     "hold": Hold,
     "material": SetMaterial,
+    "friction": SetFriction,
     "obstacle": AddObstacle,
 }
 

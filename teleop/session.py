@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -17,7 +17,7 @@ from scene.robots import RobotModel, load_robot, tool_pose
 from scene.world import PhysicsWorld
 from teleop.config import Config
 from teleop.control import ImpedanceGains, cartesian_impedance
-from teleop.events import AddObstacle, Clutch, Event, Hold, SetMaterial
+from teleop.events import AddObstacle, Clutch, Event, Hold, SetFriction, SetMaterial
 from teleop.master.device import (
     DeviceState,
     MasterState,
@@ -181,6 +181,16 @@ class Session:
             elif isinstance(event, SetMaterial):
                 material = get_material(event.material, self.config.scene.material_set)
                 self.world.set_material(event.object, material)
+                scene_changed = True
+            elif isinstance(event, SetFriction):
+                if not (math.isfinite(event.mu) and event.mu >= 0):
+                    raise ValueError(f"friction: mu must be >= 0, got {event.mu}")
+                current = self.world.materials().get(event.object)
+                if current is None:
+                    raise ValueError(f"friction: no object named {event.object!r}")
+                self.world.set_material(
+                    event.object, replace(current, friction_coefficient=float(event.mu))
+                )
                 scene_changed = True
             elif isinstance(event, AddObstacle):
                 material = get_material(event.material, self.config.scene.material_set)

@@ -224,3 +224,17 @@ def test_obstacle_and_material_events_change_what_is_felt(panda) -> None:
         session.command(SetMaterial("nowhere", "steel"))
         with pytest.raises(ValueError, match="'nowhere'"):
             session.step(session.dt_s)
+
+
+def test_friction_event_changes_one_objects_coefficient(panda) -> None:
+    from teleop.events import SetFriction
+
+    with Session(Config(robot=RobotConfig("panda")), robot=panda) as session:
+        session.command(SetFriction("block", 0.9))
+        session.step(session.dt_s)
+        assert session.world.materials()["block"].friction_coefficient == 0.9
+        assert session.renderer.params.terms_for("block").material.friction_coefficient == 0.9
+        session.command(SetFriction("block", -1.0))
+        with pytest.raises(ValueError, match="mu must be >= 0"):
+            session.apply_events()
+        session.step(session.dt_s)  # the bad event was dropped; the session goes on

@@ -197,8 +197,16 @@ class TeleopApp:
             self.preset_dropdown = gui.add_dropdown(
                 "Scene", PRESETS, initial_value=cfg.scene.preset
             )
+            self.object_dropdown = gui.add_dropdown("Object", self._object_names(cfg))
             self.material_dropdown = gui.add_dropdown(
-                "Block material", MATERIAL_NAMES, initial_value=cfg.scene.block_material
+                "Material", MATERIAL_NAMES, initial_value=cfg.scene.block_material
+            )
+            self.mu_slider = gui.add_slider(
+                "Friction mu",
+                0.0,
+                1.5,
+                0.01,
+                get_material(cfg.scene.block_material).friction_coefficient,
             )
             reset = gui.add_button("Reset")
         with gui.add_folder("Rendering"):
@@ -239,18 +247,33 @@ class TeleopApp:
         )
         put = self.intent.commands.put
         self.robot_dropdown.on_update(lambda _: put(("robot", self.robot_dropdown.value)))
-        self.material_dropdown.on_update(
-            lambda _: put(
+
+        def on_material(_: object) -> None:
+            put(
                 (
                     "event",
                     {
                         "kind": "material",
-                        "object": "block",
+                        "object": self.object_dropdown.value,
                         "material": self.material_dropdown.value,
                     },
                 )
             )
-        )
+
+        def on_friction(_: object) -> None:
+            put(
+                (
+                    "event",
+                    {
+                        "kind": "friction",
+                        "object": self.object_dropdown.value,
+                        "mu": float(self.mu_slider.value),
+                    },
+                )
+            )
+
+        self.material_dropdown.on_update(on_material)
+        self.mu_slider.on_update(on_friction)
         reset.on_click(lambda _: put(("reset", None)))
         self.preset_dropdown.on_update(lambda _: put(("preset", self.preset_dropdown.value)))
 
@@ -281,6 +304,11 @@ class TeleopApp:
     def play(self, script: Any) -> None:
         """Plays a scripted session's master path and events into the page (instead of drags)."""
         self.intent.commands.put(("play", script))
+
+    @staticmethod
+    def _object_names(config: Config) -> tuple[str, ...]:
+        robot = load_robot(config.robot)
+        return tuple(b[0] for b in preset_boxes(layout_for(robot, config.scene), config.scene))
 
     # -- callbacks: record intent only ------------------------------------------------------
 
@@ -326,6 +354,7 @@ class TeleopApp:
                         self.config, scene=replace(self.config.scene, preset=payload)
                     )
                 self._build_scene(self.config)
+                self.object_dropdown.options = self._object_names(self.config)
                 with self.intent.lock:
                     self.intent.target_world_m = None
             elif kind == "play":
