@@ -76,6 +76,10 @@ class StepSnapshot:
     events: tuple[Event, ...] = ()
 
 
+_ZERO3 = np.zeros(3)
+_ZERO3.flags.writeable = False
+
+
 def _raw_array(raw: object) -> np.ndarray:
     """The source's raw target as floats for the record (NaN where it was not even numeric)."""
     try:
@@ -227,7 +231,8 @@ class Session:
         raw = self.source.target_m(t_s)
         master = read_master(self._master, raw)
         previous = self._previous_target_m
-        target_velocity = np.zeros(3) if previous is None else (master.target_m - previous) / dt
+        # A kinematic handle takes the target's velocity too, but only the device integrates it.
+        target_velocity = _ZERO3 if previous is None else (master.target_m - previous) * (1.0 / dt)
         self._previous_target_m = master.target_m
         self._device = device_step(
             self._device,

@@ -98,7 +98,8 @@ def device_step(
 def _clamp_box(x: np.ndarray, half: tuple[float, float, float]) -> np.ndarray:
     """`x` itself when inside the box (no copy), else the nearest point of the box."""
     hx, hy, hz = half
-    if -hx <= x[0] <= hx and -hy <= x[1] <= hy and -hz <= x[2] <= hz:
+    px, py, pz = x.tolist()
+    if -hx <= px <= hx and -hy <= py <= hy and -hz <= pz <= hz:
         return x
     return np.clip(x, (-hx, -hy, -hz), (hx, hy, hz))
 

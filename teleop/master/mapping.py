@@ -50,6 +50,34 @@ class FixedMapping:
 
 
 @dataclass(frozen=True)
+class _Bounds:
+    """The config's vectors as arrays, made once per (anchor, config) pair."""
+
+    origin: np.ndarray  # anchor + workspace offset
+    lo: list[float]  # plain floats: the per-tick inside test compares scalars
+    hi: list[float]
+
+
+_BOUNDS_CACHE: dict[tuple[int, int], _Bounds] = {}
+
+
+def _bounds(anchor: FixedMapping, config: MappingConfig) -> _Bounds:
+    key = (id(anchor), id(config))
+    b = _BOUNDS_CACHE.get(key)
+    if b is None:
+        half = np.asarray(config.slave_box_half_m, dtype=float)
+        b = _Bounds(
+            anchor.anchor_world_m + np.asarray(config.workspace_offset_m, dtype=float),
+            (anchor.anchor_world_m - half).tolist(),
+            (anchor.anchor_world_m + half).tolist(),
+        )
+        if len(_BOUNDS_CACHE) > 64:  # sessions come and go: keep the cache small
+            _BOUNDS_CACHE.clear()
+        _BOUNDS_CACHE[key] = b
+    return b
+
+
+@dataclass(frozen=True)
 class MappingState:
     """Attributes:
     offset_m: accumulated indexing offset (what clutching has shifted).
@@ -93,15 +121,12 @@ def map_step(
         clutch = False  # nothing to hold yet: the first tick maps normally
     elif state.clutched and state.master_at_clutch_m is not None:
         offset = offset - config.scale * (master_m - state.master_at_clutch_m)
-    raw = (
-        anchor.anchor_world_m
-        + np.asarray(config.workspace_offset_m)
-        + offset
-        + (config.scale * master_m)
-    )
-    lo = anchor.anchor_world_m - np.asarray(config.slave_box_half_m)
-    hi = anchor.anchor_world_m + np.asarray(config.slave_box_half_m)
-    target = np.clip(raw, lo, hi)
+    b = _bounds(anchor, config)
+    raw = b.origin + offset + config.scale * master_m
+    lo, hi = b.lo, b.hi
+    x, y, z = raw.tolist()
+    inside = lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1] and lo[2] <= z <= hi[2]
+    target = raw if inside else np.clip(raw, lo, hi)
     velocity = np.zeros(3)
     if state.target_m is not None:
         velocity = (target - state.target_m) / dt_s
@@ -117,5 +142,6 @@ def _limit(v: np.ndarray, max_norm: float) -> np.ndarray:
     """`v` scaled down to `max_norm` (0 = no limit)."""
     if max_norm <= 0:
         return v
-    n = math.sqrt(float(v @ v))
+    x, y, z = v.tolist()
+    n = math.sqrt(x * x + y * y + z * z)
     return v if n <= max_norm else v * (max_norm / n)
