@@ -214,7 +214,7 @@ def _engine_main(conn: Any, shm_name: str, config_data: dict, engine_data: dict)
                 scheduler = "fifo"
             except (PermissionError, OSError, AttributeError):
                 scheduler = "other (SCHED_FIFO refused)"
-        _run(conn, writer, config, engine, scheduler)
+        _EngineLoop(conn, writer, config, engine).run(scheduler)
     except Exception:  # report every failure to the UI instead of dying silently
         with contextlib.suppress(OSError, BrokenPipeError):
             conn.send(("error", traceback.format_exc()))
@@ -224,148 +224,151 @@ def _engine_main(conn: Any, shm_name: str, config_data: dict, engine_data: dict)
         shm.close()
 
 
-def _run(conn: Any, writer: _Writer, config: Config, engine: EngineConfig, scheduler: str) -> None:
-    stream = SampleStream(config.teleop.master.stream_delay_s)
-    session = Session(config, source=stream)
-    conn.send(("ready", {"robot": config.robot.name, "scheduler": scheduler}))
-    clock = MonotonicClock(spin_ns=round(config.teleop.runtime.spin_s * 1e9))
-    grid = DeadlineGrid(clock, round(config.teleop.runtime.period_s * 1e9))
-    stats = _RollingStats(engine.stats_window)
-    late_us = config.teleop.runtime.late_threshold_s * 1e6
-    last_target_wall = time.monotonic()
-    holding = False
-    counters = {"watchdog_holds": 0, "rebuilds": 0, "targets_received": 0, "rejected_commands": 0}
-    # Drag latency: a sample pushed at step k is reached by the upsampled target (and so the
-    # slave's target starts moving to it) delay/dt steps later; measured from the UI's event time.
-    delay_steps = round(config.teleop.master.stream_delay_s / config.scene.dt_s)
-    pending: deque[tuple[int, float]] = deque()
-    recorder: Recorder | None = None
-    latencies: deque[float] = deque(maxlen=500)
-    try:
-        while True:
-            start, lateness = grid.wait()  # type: ignore[misc]
-            # Commands: non-blocking, every tick.
-            rebuild: Config | None = None
-            while conn.poll():
-                kind, payload = conn.recv()
-                if kind == "stop":
-                    return
-                try:
-                    rebuild, recorder, holding = _command(
-                        kind,
-                        payload,
-                        session,
-                        stream,
-                        config,
-                        recorder,
-                        holding,
-                        rebuild,
-                        conn,
-                        pending,
-                        delay_steps,
-                        counters,
-                    )
-                except (ValueError, TypeError, KeyError, OSError) as err:
-                    # Bad input is refused and reported; the engine and the session go on.
-                    counters["rejected_commands"] += 1
-                    conn.send(("rejected", {"command": kind, "error": str(err)}))
-                if kind == "target":
-                    last_target_wall = time.monotonic()
-            if rebuild is not None:
-                session.close()
-                config = rebuild
-                stream = SampleStream(config.teleop.master.stream_delay_s)
-                session = Session(config, source=stream)
-                pending.clear()
-                counters["rebuilds"] += 1
-                conn.send(("rebuilt", {"robot": config.robot.name}))
-                grid.restart()  # the rebuild took a while: start the grid afresh, drop nothing
-                last_target_wall = time.monotonic()
-                continue
-            if not holding and time.monotonic() - last_target_wall > engine.watchdog_s:
-                session.command(Hold(True))
-                holding = True
-                counters["watchdog_holds"] += 1
-            try:
-                session.apply_events()
-            except ValueError as err:  # an event naming an object or material that isn't there
-                counters["rejected_commands"] += 1
-                conn.send(("rejected", {"command": "event", "error": str(err)}))
-            snapshot = session.step(session.dt_s)
-            stats.add(start, lateness)
-            while pending and pending[0][0] <= snapshot.step:
-                latencies.append(1e3 * (time.monotonic() - pending.popleft()[1]))
-            values = _snapshot_values(snapshot, ROBOT_NAMES.index(config.robot.name))
-            if snapshot.step % 50 == 0:
-                values.update(stats.summary(late_us))
-                values["dropped"] = grid.dropped
-                values.update(counters)
-                if latencies:
-                    p50, p99 = np.percentile(np.fromiter(latencies, float), (50.0, 99.0))
-                    values.update(
-                        drag_latency_p50_ms=p50,
-                        drag_latency_p99_ms=p99,
-                        drag_samples=len(latencies),
-                    )
-            values["recording"] = 0.0 if recorder is None else 1.0
-            writer.write(values)
-            if recorder is not None:
-                recorder.write(snapshot)
-            grid.advance()
-    finally:
-        if recorder is not None:
-            recorder.close()
-        session.close()
+class _EngineLoop:
+    """The engine process's loop: owns its session, the input stream and the recorder.
 
+    Args:
+        conn: the command pipe's engine end. writer: the snapshot writer.
+        config: the session's configuration. engine: the engine's settings.
+    """
 
-def _command(
-    kind,
-    payload,
-    session,
-    stream,
-    config,
-    recorder,
-    holding,
-    rebuild,
-    conn,
-    pending,
-    delay_steps,
-    counters,
-):
-    """Handles one command; returns (rebuild config or None, recorder, holding)."""
-    if kind == "target":
-        xyz, event_time = (
-            (payload["m"], payload.get("t")) if isinstance(payload, dict) else (payload, None)
+    def __init__(self, conn: Any, writer: _Writer, config: Config, engine: EngineConfig) -> None:
+        self.conn, self.writer, self.engine = conn, writer, engine
+        self.recorder: Recorder | None = None
+        self.counters = {
+            "watchdog_holds": 0,
+            "rebuilds": 0,
+            "targets_received": 0,
+            "rejected_commands": 0,
+        }
+        # Drag latency: a sample pushed at step k is reached by the upsampled target (so the
+        # slave's target starts moving to it) delay/dt steps later; timed from the UI's event.
+        self.pending: deque[tuple[int, float]] = deque()
+        self.latencies: deque[float] = deque(maxlen=500)
+        self.stats = _RollingStats(engine.stats_window)
+        self._build(config)
+
+    def _build(self, config: Config) -> None:
+        self.config = config
+        self.stream = SampleStream(config.teleop.master.stream_delay_s)
+        self.session = Session(config, source=self.stream)
+        self.delay_steps = round(config.teleop.master.stream_delay_s / config.scene.dt_s)
+        self.pending.clear()
+        self.holding = False
+        self.last_target_wall = time.monotonic()
+
+    def command(self, kind: str, payload: Any) -> Config | None:
+        """Handles one command; returns a config to rebuild the session with, or None.
+
+        Raises:
+            ValueError, TypeError, KeyError, OSError: bad input (the caller refuses it).
+        """
+        config, session = self.config, self.session
+        if kind == "target":
+            xyz, event_time = (
+                (payload["m"], payload.get("t")) if isinstance(payload, dict) else (payload, None)
+            )
+            if self.stream.push(session.t_s, xyz) and event_time is not None:
+                self.pending.append((session.step_index + self.delay_steps, event_time))
+            self.counters["targets_received"] += 1
+            self.last_target_wall = time.monotonic()
+            if self.holding:
+                session.command(Hold(False))
+                self.holding = False
+        elif kind == "event":
+            session.command(event_from_dict(payload))
+        elif kind == "robot":
+            return replace(config, robot=replace(config.robot, name=robot_spec(payload).name))
+        elif kind == "set":
+            return apply_overrides(config, payload, "engine settings")
+        elif kind == "reset":
+            return config
+        elif kind == "record":
+            # Start (a path) or stop (None) recording, written as it runs. The new file is
+            # opened first: if that fails, nothing has changed.
+            new = Recorder(payload, config, {"source": "browser session"}) if payload else None
+            if self.recorder is not None:
+                self.recorder.close()
+                self.conn.send(
+                    ("recorded", {"path": str(self.recorder.path), "ticks": self.recorder.ticks})
+                )
+            self.recorder = new
+            if new is not None:
+                self.conn.send(("recording", {"path": str(new.path)}))
+                return config  # a fresh session (step 0, home pose): it replays like a script
+        else:
+            raise ValueError(f"unknown command {kind!r}")
+        return None
+
+    def refuse(self, kind: str, err: Exception) -> None:
+        """Counts and reports a command the engine could not take."""
+        self.counters["rejected_commands"] += 1
+        self.conn.send(("rejected", {"command": kind, "error": str(err)}))
+
+    def run(self, scheduler: str) -> None:
+        """Ticks until a stop command (or the pipe closes)."""
+        conn, runtime = self.conn, self.config.teleop.runtime
+        conn.send(("ready", {"robot": self.config.robot.name, "scheduler": scheduler}))
+        grid = DeadlineGrid(
+            MonotonicClock(spin_ns=round(runtime.spin_s * 1e9)), round(runtime.period_s * 1e9)
         )
-        if stream.push(session.t_s, xyz) and event_time is not None:
-            pending.append((session.step_index + delay_steps, event_time))
-        counters["targets_received"] += 1
-        if holding:
-            session.command(Hold(False))
-            holding = False
-    elif kind == "event":
-        session.command(event_from_dict(payload))
-    elif kind == "robot":
-        rebuild = replace(config, robot=replace(config.robot, name=robot_spec(payload).name))
-    elif kind == "set":
-        rebuild = apply_overrides(config, payload, "engine settings")
-    elif kind == "reset":
-        rebuild = config
-    elif kind == "record":
-        # Start (a path) or stop (None) recording; the file is written as it runs. The new file
-        # is opened first: if that fails, nothing has changed.
-        new = Recorder(payload, config, {"source": "browser session"}) if payload else None
-        if recorder is not None:
-            recorder.close()
-            conn.send(("recorded", {"path": str(recorder.path), "ticks": recorder.ticks}))
-        recorder = new
-        if new is not None:
-            # A fresh session (step 0, home pose), so the recording replays like a script.
-            rebuild = config
-            conn.send(("recording", {"path": str(new.path)}))
-    else:
-        raise ValueError(f"unknown command {kind!r}")
-    return rebuild, recorder, holding
+        late_us = runtime.late_threshold_s * 1e6
+        try:
+            while True:
+                start, lateness = grid.wait()  # type: ignore[misc]
+                rebuild: Config | None = None
+                while conn.poll():  # commands: non-blocking, every tick
+                    kind, payload = conn.recv()
+                    if kind == "stop":
+                        return
+                    try:
+                        rebuild = self.command(kind, payload) or rebuild
+                    except (ValueError, TypeError, KeyError, OSError) as err:
+                        self.refuse(kind, err)  # bad input is refused; the session goes on
+                if rebuild is not None:
+                    self.session.close()
+                    self._build(rebuild)
+                    self.counters["rebuilds"] += 1
+                    conn.send(("rebuilt", {"robot": rebuild.robot.name}))
+                    grid.restart()  # the rebuild took a while: start afresh, drop nothing
+                    continue
+                self._tick(grid, start, lateness, late_us)
+                grid.advance()
+        finally:
+            if self.recorder is not None:
+                self.recorder.close()
+            self.session.close()
+
+    def _tick(self, grid: DeadlineGrid, start: int, lateness: int, late_us: float) -> None:
+        session = self.session
+        if not self.holding and time.monotonic() - self.last_target_wall > self.engine.watchdog_s:
+            session.command(Hold(True))
+            self.holding = True
+            self.counters["watchdog_holds"] += 1
+        try:
+            session.apply_events()
+        except ValueError as err:  # an event naming an object or material that isn't there
+            self.refuse("event", err)
+        snapshot = session.step(session.dt_s)
+        self.stats.add(start, lateness)
+        while self.pending and self.pending[0][0] <= snapshot.step:
+            self.latencies.append(1e3 * (time.monotonic() - self.pending.popleft()[1]))
+        values = _snapshot_values(snapshot, ROBOT_NAMES.index(self.config.robot.name))
+        if snapshot.step % 50 == 0:
+            values.update(self.stats.summary(late_us))
+            values["dropped"] = grid.dropped
+            values.update(self.counters)
+            if self.latencies:
+                p50, p99 = np.percentile(np.fromiter(self.latencies, float), (50.0, 99.0))
+                values.update(
+                    drag_latency_p50_ms=p50,
+                    drag_latency_p99_ms=p99,
+                    drag_samples=len(self.latencies),
+                )
+        values["recording"] = 0.0 if self.recorder is None else 1.0
+        self.writer.write(values)
+        if self.recorder is not None:
+            self.recorder.write(snapshot)
 
 
 class Engine:
