@@ -119,11 +119,9 @@ class PhysicsWorld:
         self.scene = scene
         self.layout = layout_for(robot, scene)
         # Resolve every material before a pybullet client exists: a bad name loses nothing.
-        self._preset_materials = [
-            get_material(name, scene.material_set)
-            for name in (
-                scene.slab_materials if scene.preset == "slabs" else (scene.block_material,)
-            )
+        self._boxes = [
+            (name, center, half, get_material(material, scene.material_set))
+            for name, center, half, material in preset_boxes(self.layout, scene)
         ]
         self.objects: dict[str, SceneObject] = {}
         self.client = p.connect(p.DIRECT)
@@ -150,8 +148,8 @@ class PhysicsWorld:
         lay = self.layout
         wood = get_material("wood", scene.material_set)
         self.add_box("table", lay.table_center_m, lay.table_half_extents_m, wood)
-        for name, center, half, material_name in preset_boxes(lay, scene):
-            self.add_box(name, center, half, get_material(material_name, scene.material_set))
+        for name, center, half, material in self._boxes:
+            self.add_box(name, center, half, material)
         self.robot_body = p.loadURDF(
             str(self.robot.urdf_path),
             useFixedBase=True,

@@ -21,6 +21,7 @@ from teleop.runtime import (
     MonotonicClock,
     PacedStats,
     Percentiles,
+    request_realtime_priority,
     run_deterministic,
     run_paced,
     stage_stats,
@@ -41,16 +42,6 @@ def _total_json(stage_ns: np.ndarray) -> dict[str, float]:
         return {"p50": 0.0, "p99": 0.0}
     p50, p99 = np.percentile(stage_ns.sum(axis=1), (50.0, 99.0)) / 1e3
     return {"p50": round(float(p50), 2), "p99": round(float(p99), 2)}
-
-
-def try_realtime_priority(priority: int = 50) -> str:
-    """Asks for SCHED_FIFO for this process; returns the scheduler in force ("fifo"/"other")."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        return "fifo"
-    except (PermissionError, OSError, AttributeError) as err:
-        warnings.warn(f"SCHED_FIFO refused ({err}); running at normal priority", stacklevel=2)
-        return "other"
 
 
 def run_bench(
@@ -159,7 +150,9 @@ def _paced(
     runtime = config.teleop.runtime
     period_ns = round(runtime.period_s * 1e9)
     slots = max(1, round(seconds / runtime.period_s))
-    scheduler = try_realtime_priority() if fifo else "other"
+    scheduler = request_realtime_priority() if fifo else "other"
+    if scheduler.startswith("other ("):
+        warnings.warn(f"{scheduler}; running at normal priority", stacklevel=2)
     on_tick = None
     if progress is not None:
 

@@ -12,17 +12,8 @@ from teleop.config import Config
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:
-    """Nested dict of a config dataclass (tuples become lists)."""
-    out: dict[str, Any] = {}
-    for f in dataclasses.fields(config):
-        value = getattr(config, f.name)
-        if dataclasses.is_dataclass(value):
-            out[f.name] = config_to_dict(value)
-        elif isinstance(value, tuple):
-            out[f.name] = list(value)
-        else:
-            out[f.name] = value
-    return out
+    """Nested dict of a config dataclass (JSON and TOML write its tuples as lists)."""
+    return dataclasses.asdict(config)
 
 
 def config_from_dict(data: dict[str, Any], cls: type = Config, where: str = "config") -> Any:

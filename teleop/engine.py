@@ -17,27 +17,27 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing as mp
-import os
 import time
 import traceback
 from collections import deque
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from multiprocessing import shared_memory
 from typing import Any
 
 import numpy as np
 
+from haptics.renderer import NORMAL_MODELS
 from scene.robots import ROBOT_NAMES, robot_spec
 from teleop.config import Config
 from teleop.config_io import apply_overrides, config_from_dict, config_to_dict
 from teleop.events import Hold, event_from_dict
 from teleop.master.sources import SampleStream
 from teleop.recording import Recorder
-from teleop.runtime import DeadlineGrid, MonotonicClock
+from teleop.runtime import DeadlineGrid, MonotonicClock, request_realtime_priority
 from teleop.session import Session, StepSnapshot
 
 MAX_JOINTS = 7
-MODELS = ("", "rigid", "hertz", "kelvin_voigt", "pybullet")
+MODELS = ("", *NORMAL_MODELS)  # index in the snapshot; "" = touching nothing
 
 # The snapshot layout: name -> (offset, size) in the shared float64 array. Index 0 is the seqlock.
 _FIELDS: tuple[tuple[str, int], ...] = (
@@ -207,13 +207,7 @@ def _engine_main(conn: Any, shm_name: str, config_data: dict, engine_data: dict)
     try:
         engine = EngineConfig(**engine_data)
         config = config_from_dict(config_data)
-        scheduler = "other"
-        if engine.realtime_priority:
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
-                scheduler = "fifo"
-            except (PermissionError, OSError, AttributeError):
-                scheduler = "other (SCHED_FIFO refused)"
+        scheduler = request_realtime_priority() if engine.realtime_priority else "other"
         _EngineLoop(conn, writer, config, engine).run(scheduler)
     except Exception:  # report every failure to the UI instead of dying silently
         with contextlib.suppress(OSError, BrokenPipeError):
@@ -395,7 +389,7 @@ class Engine:
                 child,
                 self._shm.name,
                 config_to_dict(config),
-                dataclass_dict(engine or EngineConfig()),
+                asdict(engine or EngineConfig()),
             ),
             name="telehaptics-engine",
             daemon=True,
@@ -496,8 +490,3 @@ class Engine:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
-
-
-def dataclass_dict(obj: Any) -> dict[str, Any]:
-    """Plain fields of a flat dataclass (to cross the process boundary)."""
-    return {f: getattr(obj, f) for f in obj.__dataclass_fields__}

@@ -8,6 +8,7 @@ executed tick only. Clocks are injected, so tests drive the runner with a `Manua
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -195,6 +196,19 @@ class PacedStats:
     def period_error_us(self) -> Percentiles:
         """p50 / p99 / max of the tick lateness."""
         return Percentiles.of_ns(self.lateness_ns)
+
+
+def request_realtime_priority(priority: int = 50) -> str:
+    """Asks for SCHED_FIFO for this process (root or CAP_SYS_NICE).
+
+    Returns:
+        "fifo" when granted, else "other (SCHED_FIFO refused: ...)"; never raises.
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return "fifo"
+    except (PermissionError, OSError, AttributeError) as err:
+        return f"other (SCHED_FIFO refused: {err})"
 
 
 class DeadlineGrid:

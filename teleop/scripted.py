@@ -271,11 +271,7 @@ class RecordedSource:
         return self._raw[k]
 
 
-_COMPARED = {
-    "contact_force_n": "contact_force_n",
-    "feedback_force_n": "feedback_force_n",
-    "q_rad": "q_rad",
-}
+_COMPARED = ("contact_force_n", "feedback_force_n", "q_rad")
 
 
 def replay(recording: Recording, tolerance: float = 0.0) -> dict[str, Any]:
@@ -306,12 +302,12 @@ def replay(recording: Recording, tolerance: float = 0.0) -> dict[str, Any]:
         drive(session, len(recording.ticks), events, lambda s: records.append(tick_record(s)))
     deviation = {}
     ok = True
-    for name, key in _COMPARED.items():
+    for key in _COMPARED:
         a = recording.array(key)
         b = np.array([r[key] for r in records], dtype=float)
         d = np.abs(a - b)
         worst, rms = float(d.max()), float(np.sqrt(np.mean(d * d)))
-        deviation[name] = {"max": worst, "rms": rms}
+        deviation[key] = {"max": worst, "rms": rms}
         ok = ok and worst <= tolerance
     return {
         "file": str(recording.path),

@@ -115,7 +115,6 @@ class Session:
         # Everything that can refuse the configuration runs before the pybullet client exists.
         self._gains = ImpedanceGains.from_config(teleop.controller)
         (_, self._filter_step), self._filter = motion_filter(teleop.filter, self.dt_s)
-        get_material(config.scene.block_material, config.scene.material_set)
         self.source = source or press_slide_path(teleop.script, config.scene.clearance_m)
         self._data = self.robot.model.createData()
         self._master = MasterState(target_m=np.zeros(3))

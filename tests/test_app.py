@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import socket
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -11,19 +10,14 @@ from teleop.config import WebConfig
 from teleop.engine import EngineConfig, field
 from teleop.scripted import load_script
 from web.app import TeleopApp
+from web.browser import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_a_script_played_into_the_page_presses_the_block() -> None:
     script = load_script(ROOT / "scenarios/press_block.toml")
-    config = replace(script.config, web=WebConfig("127.0.0.1", _free_port()))
+    config = replace(script.config, web=WebConfig("127.0.0.1", free_port()))
     app = TeleopApp(config, EngineConfig(realtime_priority=False))
     try:
         app.play(script)
@@ -47,7 +41,7 @@ def test_a_non_loopback_host_warns_that_anyone_can_drive() -> None:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         app = TeleopApp(
-            replace(Config(), web=WebConfig("0.0.0.0", _free_port())),
+            replace(Config(), web=WebConfig("0.0.0.0", free_port())),
             EngineConfig(realtime_priority=False),
         )
         app.stop()

@@ -4,14 +4,13 @@ browser builds). Skipped only where Chromium or Playwright is missing, with the 
 from __future__ import annotations
 
 import os
-import socket
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 playwright_api = pytest.importorskip("playwright.sync_api", reason="pip install playwright")
-from web.browser import CHROMIUM, grab_y_arrow, launch, open_page, wait_until  # noqa: E402
+from web.browser import CHROMIUM, free_port, grab_y_arrow, launch, open_page, wait_until  # noqa: E402
 
 if not Path(CHROMIUM).exists():
     if os.environ.get("CI"):  # CI installs chromium (scripts/test): its absence is a failure
@@ -23,12 +22,6 @@ if not Path(CHROMIUM).exists():
 ARTIFACTS = Path(__file__).resolve().parent.parent / "out" / "browser"
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def app():
     from dataclasses import replace
@@ -37,7 +30,7 @@ def app():
     from teleop.engine import EngineConfig
     from web.app import TeleopApp
 
-    config = replace(Config(), web=WebConfig("127.0.0.1", _free_port()))
+    config = replace(Config(), web=WebConfig("127.0.0.1", free_port()))
     application = TeleopApp(config, EngineConfig(realtime_priority=False))
     yield application
     application.stop()

@@ -120,6 +120,10 @@ def test_nan_samples_in_a_recording_are_replayed_as_rejections(tmp_path: Path) -
     report = replay(recording, tolerance=1e-3)  # the held target moves the outputs a little
     assert report["steps"] == 2600
     assert all(d["max"] < float("inf") for d in report["deviation"].values())
+    # The replay really held the last valid target: the joints followed a different path...
+    assert report["deviation"]["q_rad"]["max"] > 0.0
+    # ...and nothing non-finite reached the simulation.
+    assert report["deviation"]["q_rad"]["max"] < 0.01
 
 
 def test_corrupt_truncated_and_foreign_files_are_clear_errors(tmp_path: Path) -> None:

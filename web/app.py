@@ -305,10 +305,10 @@ class TeleopApp:
         """Plays a scripted session's master path and events into the page (instead of drags)."""
         self.intent.commands.put(("play", script))
 
-    @staticmethod
-    def _object_names(config: Config) -> tuple[str, ...]:
-        robot = load_robot(config.robot)
-        return tuple(b[0] for b in preset_boxes(layout_for(robot, config.scene), config.scene))
+    def _object_names(self, config: Config) -> tuple[str, ...]:
+        """The preset's object names (for the material and friction panels)."""
+        layout = layout_for(self.robot, config.scene)
+        return tuple(name for name, *_ in preset_boxes(layout, config.scene))
 
     # -- callbacks: record intent only ------------------------------------------------------
 

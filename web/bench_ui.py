@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import socket
 import tempfile
 import time
 from dataclasses import replace
@@ -15,13 +14,7 @@ from teleop.config import Config, WebConfig
 from teleop.engine import EngineConfig
 from teleop.engine import field as snap_field
 from web.app import TeleopApp
-from web.browser import grab_y_arrow, launch, open_page
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from web.browser import free_port, grab_y_arrow, launch, open_page
 
 
 def run_ui_bench(robot: str = "panda", seconds: float = 10.0, fifo: bool = True) -> dict[str, Any]:
@@ -36,9 +29,7 @@ def run_ui_bench(robot: str = "panda", seconds: float = 10.0, fifo: bool = True)
 
     if not seconds > 0:
         raise ValueError(f"bench --ui: --seconds must be > 0, got {seconds}")
-    config = replace(
-        Config(robot=RobotConfig(name=robot)), web=WebConfig("127.0.0.1", _free_port())
-    )
+    config = replace(Config(robot=RobotConfig(name=robot)), web=WebConfig("127.0.0.1", free_port()))
     window = max(2000, round(seconds * 1000))
     app = TeleopApp(config, EngineConfig(stats_window=window, realtime_priority=fifo))
     try:

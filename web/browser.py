@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import shutil
+import socket
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -26,6 +27,13 @@ CHROMIUM_FLAGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
+
+
+def free_port() -> int:
+    """A free TCP port on loopback (for a server the caller starts right away)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def launch(playwright: Any, profile_dir: Path, width: int = 1280, height: int = 800) -> Any:

@@ -163,25 +163,10 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _bench(args: argparse.Namespace) -> dict[str, Any]:
-    from tqdm import tqdm
-
     from teleop.bench import run_bench
 
     robot_spec(args.robot)  # fail fast with the list of robots
-    bar = tqdm(
-        total=max(1, round(args.seconds * 1000)),
-        desc="paced 1 kHz",
-        unit="tick",
-        file=sys.stderr,
-        disable=None,
-        leave=False,
-    )
-    done = [0]
-
-    def progress(slot: int, total: int) -> None:
-        bar.update(slot - done[0])
-        done[0] = slot
-
+    bar, progress = _progress_bar("paced 1 kHz", "tick")
     try:
         return run_bench(args.robot, args.steps, args.seconds, args.fifo, progress)
     finally:
