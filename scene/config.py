@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+CONTACT_SURFACES = ("simulation", "scan", "primitives")
 
 
 @dataclass(frozen=True)
@@ -16,6 +18,86 @@ class RobotConfig:
 
     name: str = "panda"
     urdf_path: str | None = None
+
+
+@dataclass(frozen=True)
+class ScannerConfig:
+    """A simulated structured-light scanner (camera + projector) looking at the block.
+
+    The default noise is that of an industrial multi-line scanner like 003's CP-300
+    (sub-millimetre at 0.7 m); a Kinect-class sensor is about sigma = 1.4e-3 z^2 m.
+
+    Args:
+        width_px, height_px: the camera's resolution.
+        fov_deg: the camera's vertical field of view.
+        camera_offset_m: the camera's position relative to the block's centre (world axes); it
+            looks at the block's centre with world z up.
+        baseline_m: the projector sits this far from the camera along the camera's x axis.
+        near_m, far_m: the depth range; nothing outside it is measured.
+        noise_sigma0_m, noise_k_per_m: depth noise sigma(z) = sigma0 + k z^2 along the ray.
+        grazing_start_deg, grazing_max_deg: dropouts at grazing angles: the chance a pixel is
+            lost rises from 0 at `grazing_start_deg` (between the ray and the surface normal)
+            to 1 at `grazing_max_deg`.
+        projector_shadows: drop what the projector cannot light (its own depth map, compared
+            with `shadow_tolerance_m`).
+        shadow_width_px: the projector's depth-map width (its height follows the aspect).
+        exclude_robot: drop the robot's own pixels (a robot-body filter, as real cells use).
+        seed: the noise generator's seed (a scan is deterministic for a seed and a scene).
+    """
+
+    width_px: int = 640
+    height_px: int = 480
+    fov_deg: float = 58.0
+    camera_offset_m: tuple[float, float, float] = (0.45, 0.0, 0.55)
+    baseline_m: float = 0.15
+    near_m: float = 0.1
+    far_m: float = 3.0
+    noise_sigma0_m: float = 2e-4
+    noise_k_per_m: float = 5e-4
+    grazing_start_deg: float = 70.0
+    grazing_max_deg: float = 85.0
+    projector_shadows: bool = True
+    shadow_width_px: int = 320
+    shadow_tolerance_m: float = 0.004
+    exclude_robot: bool = True
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class ReconstructionConfig:
+    """The Open3D pipeline from a scan to a haptic-ready surface.
+
+    Args:
+        method: "ball_pivoting" (default: 0.2 mm Chamfer on the block scene in ~0.3 s here) or
+            "poisson" (with density trimming: smoother, 0.8 mm, ~0.7 s, flaps at the borders).
+        workspace_margin_m: the crop is the table top (plus what stands on it) grown by this.
+        voxel_m: voxel down-sampling size.
+        outlier_neighbours, outlier_std_ratio: statistical outlier removal.
+        normal_radius_m: radius of the neighbourhood for normals.
+        poisson_depth: octree depth (7: ~7 mm cells over the table).
+        density_quantile: Poisson vertices below this density quantile are trimmed.
+        smooth_iterations: Taubin smoothing passes on the mesh (0 = off): 10 passes take the
+            block top's face normals from 22 deg p95 error to 1.5 deg (ball pivoting joins the
+            noisy points as they are) for +0.15 mm Chamfer at the rounded edges, in ~3 ms.
+        max_triangles: the mesh is decimated to this many triangles; the engine builds its
+            index from it between ticks (~0.3 us a triangle, holding the GIL).
+        min_points: fewer points than this in the workspace is an error, not a surface.
+        min_flat_share: share of points that must lie on locally flat patches; a scan of
+            noise has few and is refused.
+    """
+
+    method: str = "ball_pivoting"
+    workspace_margin_m: float = 0.02
+    voxel_m: float = 0.005
+    outlier_neighbours: int = 20
+    outlier_std_ratio: float = 2.0
+    normal_radius_m: float = 0.015
+    poisson_depth: int = 7
+    density_quantile: float = 0.05
+    smooth_iterations: int = 10
+    max_triangles: int = 8000
+    min_points: int = 200
+    min_flat_share: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -48,3 +130,12 @@ class SceneConfig:
     # A soft block is simulated with a linear contact spring: Hertz linearised at this depth.
     soft_contact_depth_m: float = 0.005
     solver_iterations: int = 50
+    # Where the rendered contact comes from: "simulation" (pybullet's contact points on the
+    # true primitives), "scan" (a proxy on the surface reconstructed from a simulated scan) or
+    # "primitives" (the same proxy on meshes of the true boxes: isolates the scan's error).
+    contact_surface: str = "simulation"
+    # The proxy reports contact this much before the sphere meets the surface: a scanned
+    # surface is +-0.3 mm noisy, and a tool resting on the true one must not flicker.
+    proxy_skin_m: float = 0.001
+    scanner: ScannerConfig = field(default_factory=ScannerConfig)
+    reconstruction: ReconstructionConfig = field(default_factory=ReconstructionConfig)

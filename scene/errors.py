@@ -9,3 +9,7 @@ class UnknownRobotError(ValueError):
 
 class RobotFileError(FileNotFoundError):
     """A robot description file that is missing or cannot be parsed."""
+
+
+class ScanError(ValueError):
+    """A scan that cannot become a surface (no points, only noise); the message says which."""

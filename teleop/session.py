@@ -6,15 +6,20 @@ import math
 import time
 from collections import deque
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from haptics.dynamics import slave_dynamics
 from haptics.renderer import HapticRenderer, RendererParams, RenderInput, RenderOutput
+from scene.config import CONTACT_SURFACES
 from scene.contact import ContactRecord
 from scene.materials import get_material
 from scene.robots import RobotModel, load_robot, tool_pose
 from scene.world import PhysicsWorld
+
+if TYPE_CHECKING:
+    from teleop.haptic_surface import HapticSurface
 from teleop.config import Config
 from teleop.control import ImpedanceGains, cartesian_impedance
 from teleop.events import AddObstacle, Clutch, Event, Hold, SetFriction, SetMaterial
@@ -100,6 +105,8 @@ class Session:
         config: the whole configuration (each stage reads only its own section).
         source: the operator's input; default the standard scripted press-and-slide path.
         robot: an already loaded robot (saves reloading it); default loads `config.robot`.
+        rescan: with `scene.contact_surface = "scan"`: "sync" rescans when the scene changes
+            (headless, deterministic); "manual" leaves it to the owner (the engine's worker).
     """
 
     def __init__(
@@ -107,6 +114,7 @@ class Session:
         config: Config,
         source: MasterSource | None = None,
         robot: RobotModel | None = None,
+        rescan: str = "sync",
     ) -> None:
         self.config = config
         self.robot = robot if robot is not None else load_robot(config.robot)
@@ -127,8 +135,22 @@ class Session:
             anchor_world_m=T_world_home.translation.copy(),
             R_world_tool=T_world_home.rotation.copy(),
         )
+        if config.scene.contact_surface not in CONTACT_SURFACES:
+            raise ValueError(
+                f"scene: contact_surface={config.scene.contact_surface!r}; use one of "
+                f"{', '.join(CONTACT_SURFACES)}"
+            )
         self.world = PhysicsWorld(self.robot, config.scene)
+        self.surface: HapticSurface | None = None
         try:
+            if config.scene.contact_surface != "simulation":
+                # Imported here: open3d takes 0.6 s to import, and simulation sessions (the
+                # default, the bench) never need it.
+                from teleop.haptic_surface import HapticSurface
+
+                self.surface = HapticSurface(
+                    self.world, config.scene, self.robot.tool_radius_m, rescan
+                )
             self.renderer = HapticRenderer(
                 RendererParams.build(
                     config.haptics,
@@ -205,6 +227,8 @@ class Session:
             applied.append(event)
         if scene_changed:
             self.renderer.update_materials(self.world.materials())
+            if self.surface is not None:
+                self.surface.scene_changed()
         return tuple(applied)
 
     def step(self, dt_s: float) -> StepSnapshot:
@@ -269,8 +293,13 @@ class Session:
         # 5. physics step
         self.world.step()
         t5 = clock()
-        # 6. contact (pybullet's: points, normal, penetration, forces)
+        # 6. contact (pybullet's: points, normal, penetration, forces), or the tool proxy on a
+        #    surface index with pybullet's forces as the slave's sensing
         contact = self.world.contact()
+        if self.surface is not None:
+            # The tool's centre after the step, to first order (the step moved it by v dt).
+            goal = dyn.p_world_tool + dt * dyn.v_world_tool[:3]
+            contact = self.surface.contact(contact, goal)
         t6 = clock()
         # 7. contact force model, friction and feedback shaping
         master_velocity = self._device.velocity_m_s
