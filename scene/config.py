@@ -30,8 +30,8 @@ class ScannerConfig:
     Args:
         width_px, height_px: the camera's resolution.
         fov_deg: the camera's vertical field of view.
-        camera_offset_m: the camera's position relative to the block's centre (world axes); it
-            looks at the block's centre with world z up.
+        camera_offset_m: the camera's position relative to the block's centre (world axes).
+        look_at_offset_m: the point it aims at, relative to the block's centre (world z up).
         baseline_m: the projector sits this far from the camera along the camera's x axis.
         near_m, far_m: the depth range; nothing outside it is measured.
         noise_sigma0_m, noise_k_per_m: depth noise sigma(z) = sigma0 + k z^2 along the ray.
@@ -49,6 +49,7 @@ class ScannerConfig:
     height_px: int = 480
     fov_deg: float = 58.0
     camera_offset_m: tuple[float, float, float] = (0.45, 0.0, 0.55)
+    look_at_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     baseline_m: float = 0.15
     near_m: float = 0.1
     far_m: float = 3.0

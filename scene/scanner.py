@@ -109,19 +109,21 @@ def _view_matrix(T_world_camera: np.ndarray) -> tuple[float, ...]:
     return tuple(np.linalg.inv(T_world_camera).T.reshape(-1).tolist())
 
 
-def scanner_pose(config: ScannerConfig, look_at_world_m: np.ndarray) -> ScannerPose:
-    """The scanner's pose: the camera at `look_at + camera_offset_m`, the projector beside it.
+def scanner_pose(config: ScannerConfig, anchor_world_m: np.ndarray) -> ScannerPose:
+    """The scanner's pose: the camera at `anchor + camera_offset_m` aiming at
+    `anchor + look_at_offset_m`, the projector `baseline_m` beside it aiming at the same point.
 
     Args:
         config: the scanner section.
-        look_at_world_m: (3,) the point the camera and the projector aim at.
+        anchor_world_m: (3,) the point the offsets are relative to (the block's centre).
 
     Returns:
         The pose, with pybullet's view and projection matrices.
     """
     _check(config)
-    target = np.asarray(look_at_world_m, dtype=float).reshape(3)
-    eye = target + np.asarray(config.camera_offset_m, dtype=float)
+    anchor = np.asarray(anchor_world_m, dtype=float).reshape(3)
+    eye = anchor + np.asarray(config.camera_offset_m, dtype=float)
+    target = anchor + np.asarray(config.look_at_offset_m, dtype=float)
     T_cam = _look_at(eye, target)
     T_proj = _look_at(eye + config.baseline_m * T_cam[:3, 0], target)
     aspect = config.width_px / config.height_px
@@ -211,7 +213,7 @@ def scan_world(
     body_names: dict[int, str],
     robot_body: int,
     config: ScannerConfig,
-    look_at_world_m: np.ndarray,
+    anchor_world_m: np.ndarray,
     rng: np.random.Generator | None = None,
 ) -> Scan:
     """Scans a pybullet world.
@@ -221,7 +223,7 @@ def scan_world(
         body_names: body id -> object name (labels of the points).
         robot_body: the robot's body id (its pixels are dropped when `exclude_robot`).
         config: the scanner section.
-        look_at_world_m: (3,) where the scanner aims (see `scanner_pose`).
+        anchor_world_m: (3,) what the scanner's offsets are relative to (see `scanner_pose`).
         rng: the noise generator; default one seeded with `config.seed`.
 
     Returns:
@@ -229,7 +231,7 @@ def scan_world(
         refuses with a clear error.
     """
     t0 = time.perf_counter()
-    pose = scanner_pose(config, look_at_world_m)
+    pose = scanner_pose(config, anchor_world_m)
     rng = rng if rng is not None else np.random.default_rng(config.seed)
     w, h = config.width_px, config.height_px
     buffer, seg = _render(client, pose.view, pose.projection, w, h)

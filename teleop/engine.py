@@ -17,16 +17,19 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing as mp
+import tempfile
 import time
 import traceback
 from collections import deque
 from dataclasses import asdict, dataclass, replace
 from multiprocessing import shared_memory
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from haptics.renderer import NORMAL_MODELS
+from scene.config import CONTACT_SURFACES
 from scene.robots import ROBOT_NAMES, robot_spec
 from teleop.config import Config
 from teleop.config_io import apply_overrides, config_from_dict, config_to_dict
@@ -34,6 +37,7 @@ from teleop.events import Hold, event_from_dict
 from teleop.master.sources import SampleStream
 from teleop.recording import Recorder
 from teleop.runtime import DeadlineGrid, MonotonicClock, request_realtime_priority
+from teleop.scan_worker import ScanWorker, load_reconstruction, save_reconstruction, scan_request
 from teleop.session import Session, StepSnapshot
 
 MAX_JOINTS = 7
@@ -77,6 +81,14 @@ _FIELDS: tuple[tuple[str, int], ...] = (
     ("drag_samples", 1),
     ("recording", 1),
     ("rejected_commands", 1),
+    ("surface_mode", 1),
+    ("surface_version", 1),
+    ("scan_version", 1),
+    ("scan_in_flight", 1),
+    ("scan_errors", 1),
+    ("swap_ms", 1),
+    ("tick_max_us", 1),
+    ("scan_work_max_ms", 1),
 )
 LAYOUT: dict[str, tuple[int, int]] = {}
 _offset = 0
@@ -94,11 +106,14 @@ class EngineConfig:
         watchdog_s: hold the slave when no target arrived for this long (0.2 s).
         stats_window: ticks in the rolling period statistics.
         realtime_priority: ask for SCHED_FIFO (falls back, noting it, when refused).
+        scan_worker: start the scan worker process (the Scan button, rescans when the scene
+            changes, the point cloud in the page).
     """
 
     watchdog_s: float = 0.2
     stats_window: int = 2000
     realtime_priority: bool = True
+    scan_worker: bool = True
 
 
 class EngineError(RuntimeError):
@@ -142,17 +157,23 @@ class _Writer:
 
 
 class _RollingStats:
-    """Period error over the last `window` ticks, and the executed-tick rate."""
+    """Period error and tick length over the last `window` ticks, and the executed-tick rate.
+
+    A tick's length includes any pause of the whole VM that hit it (10-130 ms every few seconds
+    here; the thread's CPU clock counts them too, so it is no better a measure).
+    """
 
     def __init__(self, window: int) -> None:
         self.lateness = np.zeros(window)
         self.starts = np.zeros(window)
+        self.wall_us = np.zeros(window)
         self.n = 0
 
-    def add(self, start_ns: int, lateness_ns: int) -> None:
+    def add(self, start_ns: int, lateness_ns: int, wall_ns: int) -> None:
         i = self.n % self.lateness.size
         self.lateness[i] = lateness_ns * 1e-3
         self.starts[i] = start_ns * 1e-9
+        self.wall_us[i] = wall_ns * 1e-3
         self.n += 1
 
     def summary(self, late_threshold_us: float) -> dict[str, float]:
@@ -168,6 +189,7 @@ class _RollingStats:
             "p99_us": float(p99),
             "max_us": float(late.max()),
             "late_share": float(np.count_nonzero(late > late_threshold_us)) / k,
+            "tick_max_us": float(self.wall_us[:k].max()),
         }
 
 
@@ -199,7 +221,14 @@ def _snapshot_values(s: StepSnapshot, robot_index: int) -> dict[str, Any]:
     }
 
 
-def _engine_main(conn: Any, shm_name: str, config_data: dict, engine_data: dict) -> None:
+def _engine_main(
+    conn: Any,
+    shm_name: str,
+    config_data: dict,
+    engine_data: dict,
+    scan_folder: str,
+    scan_conn: Any = None,
+) -> None:
     """The engine process: build a session, then tick it on the deadline grid until told to stop."""
     shm = shared_memory.SharedMemory(name=shm_name)
     buf = np.ndarray((SNAPSHOT_SIZE,), dtype=np.float64, buffer=shm.buf)
@@ -208,7 +237,7 @@ def _engine_main(conn: Any, shm_name: str, config_data: dict, engine_data: dict)
         engine = EngineConfig(**engine_data)
         config = config_from_dict(config_data)
         scheduler = request_realtime_priority() if engine.realtime_priority else "other"
-        _EngineLoop(conn, writer, config, engine).run(scheduler)
+        _EngineLoop(conn, writer, config, engine, scan_folder, scan_conn).run(scheduler)
     except Exception:  # report every failure to the UI instead of dying silently
         with contextlib.suppress(OSError, BrokenPipeError):
             conn.send(("error", traceback.format_exc()))
@@ -224,10 +253,28 @@ class _EngineLoop:
     Args:
         conn: the command pipe's engine end. writer: the snapshot writer.
         config: the session's configuration. engine: the engine's settings.
+        scan_folder: where scans are written (the page reads the clouds from there).
+        scan_conn: the scan worker's pipe (None: no worker, the Scan command is refused).
     """
 
-    def __init__(self, conn: Any, writer: _Writer, config: Config, engine: EngineConfig) -> None:
-        self.conn, self.writer, self.engine = conn, writer, engine
+    def __init__(
+        self,
+        conn: Any,
+        writer: _Writer,
+        config: Config,
+        engine: EngineConfig,
+        scan_folder: str,
+        scan_conn: Any = None,
+    ) -> None:
+        self.conn, self.writer, self.engine, self.scan_conn = conn, writer, engine, scan_conn
+        self.scan_folder = Path(scan_folder)
+        self.scan_requests = 0
+        self.scan_in_flight: int | None = None  # the id of the request the worker is serving
+        self.scan_wanted = False  # another scan was asked for while one was in flight
+        self.scan_version = 0
+        self.scan_errors = 0
+        self.swap_ms = 0.0
+        self.scan_work_max_ms = 0.0  # the longest a tick spent on scans (requests, swaps)
         self.recorder: Recorder | None = None
         self.counters = {
             "watchdog_holds": 0,
@@ -245,11 +292,94 @@ class _EngineLoop:
     def _build(self, config: Config) -> None:
         self.config = config
         self.stream = SampleStream(config.teleop.master.stream_delay_s)
-        self.session = Session(config, source=self.stream)
+        # The first surface of a scan session is scanned here, before ticking; later rescans
+        # go to the worker and are swapped in between ticks.
+        self.session = Session(config, source=self.stream, rescan="manual")
         self.delay_steps = round(config.teleop.master.stream_delay_s / config.scene.dt_s)
         self.pending.clear()
         self.holding = False
         self.last_target_wall = time.monotonic()
+        self.seen_scene_version = 0
+        self.scan_in_flight = None  # a reply for the old session is dropped by its id
+        self.scan_wanted = False
+        surface = self.session.surface
+        if surface is not None and surface.reconstruction is not None:
+            self.swap_ms = 1e3 * surface.index_build_s
+            path = self.scan_folder / f"session_{self.counters['rebuilds']}.npz"
+            self._publish_scan(save_reconstruction(surface.reconstruction, path))
+        elif self.scan_conn is not None:
+            self.request_scan()  # for the page's cloud (the haptics use the simulation)
+
+    def request_scan(self) -> None:
+        """Asks the worker for a scan of the world as it stands (one at a time; the latest
+        wish is kept while one runs)."""
+        if self.scan_conn is None:
+            raise ValueError("no scan worker in this engine (EngineConfig.scan_worker=False)")
+        if self.scan_in_flight is not None:
+            self.scan_wanted = True
+            return
+        self.scan_requests += 1
+        self.scan_conn.send(
+            ("scan", scan_request(self.session, self.scan_requests, config_to_dict(self.config)))
+        )
+        self.scan_in_flight = self.scan_requests
+        self.scan_wanted = False
+
+    def _publish_scan(self, saved: dict[str, Any]) -> None:
+        """Tells the page a new scan is ready: its file (a `save_reconstruction` message), the
+        objects to draw and the materials to colour the cloud by. A few hundred bytes: the
+        send never waits on the reader."""
+        self.scan_version += 1
+        objects = self.session.world.objects.values()
+        self.conn.send(
+            (
+                "scan",
+                {
+                    **saved,
+                    "version": self.scan_version,
+                    "materials": {o.name: o.material.name for o in objects},
+                    "objects": [
+                        (o.name, list(o.center_m), list(o.half_extents_m), o.material.name)
+                        for o in objects
+                    ],
+                    "swap_ms": self.swap_ms,
+                    "haptic": self.session.surface is not None,
+                },
+            )
+        )
+
+    def _poll_scan(self) -> None:
+        """Takes a finished scan: swaps it in (scan sessions) and shows it."""
+        conn = self.scan_conn
+        if conn is None or not conn.poll():
+            return
+        kind, payload = conn.recv()
+        if payload.get("id") != self.scan_in_flight:
+            return  # for a session that has since been rebuilt
+        self.scan_in_flight = None
+        if kind == "surface":
+            surface = self.session.surface
+            if surface is not None:
+                try:
+                    rec = load_reconstruction(payload)
+                except (OSError, ValueError, KeyError) as err:
+                    payload = {"id": payload.get("id"), "error": f"scan file: {err}"}
+                    self._scan_failed(payload)
+                    return
+                surface.swap_reconstruction(rec)
+                self.swap_ms = 1e3 * surface.index_build_s
+            self._publish_scan(payload)
+        else:
+            self._scan_failed(payload)
+        if self.scan_wanted:
+            self.request_scan()
+
+    def _scan_failed(self, payload: dict[str, Any]) -> None:
+        """Counts and reports a scan that gave no surface (the current surface stays)."""
+        self.scan_errors += 1
+        if self.session.surface is not None:
+            self.session.surface.scan_failed(payload["error"])
+        self.conn.send(("scan_failed", payload))
 
     def command(self, kind: str, payload: Any) -> Config | None:
         """Handles one command; returns a config to rebuild the session with, or None.
@@ -277,6 +407,8 @@ class _EngineLoop:
             return apply_overrides(config, payload, "engine settings")
         elif kind == "reset":
             return config
+        elif kind == "scan":
+            self.request_scan()
         elif kind == "record":
             # Start (a path) or stop (None) recording, written as it runs. The new file is
             # opened first: if that fails, nothing has changed.
@@ -335,6 +467,8 @@ class _EngineLoop:
 
     def _tick(self, grid: DeadlineGrid, start: int, lateness: int, late_us: float) -> None:
         session = self.session
+        t0 = time.perf_counter_ns()
+        self._poll_scan()
         if not self.holding and time.monotonic() - self.last_target_wall > self.engine.watchdog_s:
             session.command(Hold(True))
             self.holding = True
@@ -343,8 +477,11 @@ class _EngineLoop:
             session.apply_events()
         except ValueError as err:  # an event naming an object or material that isn't there
             self.refuse("event", err)
+        if session.scene_version != self.seen_scene_version and self.scan_conn is not None:
+            self.seen_scene_version = session.scene_version
+            self.request_scan()  # an obstacle appeared or a material changed: scan again
+        self.scan_work_max_ms = max(self.scan_work_max_ms, 1e-6 * (time.perf_counter_ns() - t0))
         snapshot = session.step(session.dt_s)
-        self.stats.add(start, lateness)
         while self.pending and self.pending[0][0] <= snapshot.step:
             self.latencies.append(1e3 * (time.monotonic() - self.pending.popleft()[1]))
         values = _snapshot_values(snapshot, ROBOT_NAMES.index(self.config.robot.name))
@@ -360,9 +497,18 @@ class _EngineLoop:
                     drag_samples=len(self.latencies),
                 )
         values["recording"] = 0.0 if self.recorder is None else 1.0
+        surface = session.surface
+        values["surface_mode"] = CONTACT_SURFACES.index(self.config.scene.contact_surface)
+        values["surface_version"] = 0 if surface is None else surface.version
+        values["scan_version"] = self.scan_version
+        values["scan_in_flight"] = float(self.scan_in_flight is not None)
+        values["scan_errors"] = self.scan_errors
+        values["swap_ms"] = self.swap_ms
+        values["scan_work_max_ms"] = self.scan_work_max_ms
         self.writer.write(values)
         if self.recorder is not None:
             self.recorder.write(snapshot)
+        self.stats.add(start, lateness, time.perf_counter_ns() - start)
 
 
 class Engine:
@@ -378,9 +524,14 @@ class Engine:
         self, config: Config, engine: EngineConfig | None = None, start_timeout_s: float = 60.0
     ) -> None:
         self.config = config
+        engine = engine or EngineConfig()
         self._shm = shared_memory.SharedMemory(create=True, size=SNAPSHOT_SIZE * 8)
         self._buf = np.ndarray((SNAPSHOT_SIZE,), dtype=np.float64, buffer=self._shm.buf)
         self._buf[:] = 0.0
+        # The scan worker is the engine's sibling (a daemonic engine cannot have children);
+        # the two talk over their own pipe.
+        self._scan_folder = tempfile.TemporaryDirectory(prefix="telehaptics-scans-")
+        self.scan_worker = ScanWorker(self._scan_folder.name) if engine.scan_worker else None
         ctx = mp.get_context("spawn")  # a clean interpreter: no UI threads or locks inherited
         self._conn, child = ctx.Pipe()
         self.process = ctx.Process(
@@ -389,16 +540,22 @@ class Engine:
                 child,
                 self._shm.name,
                 config_to_dict(config),
-                asdict(engine or EngineConfig()),
+                asdict(engine),
+                self._scan_folder.name,
+                None if self.scan_worker is None else self.scan_worker.engine_end,
             ),
             name="telehaptics-engine",
             daemon=True,
         )
         self.process.start()
         child.close()
+        if self.scan_worker is not None:
+            self.scan_worker.release_engine_end()
         self.error: str | None = None
         self.info: dict[str, Any] = {}
         self.rejected: list[dict[str, Any]] = []  # commands the engine refused, with why
+        self.scan: dict[str, Any] | None = None  # the latest scan the engine published
+        self.scan_failures: list[dict[str, Any]] = []
         self._wait_for("ready", start_timeout_s)
 
     def _wait_for(self, kind: str, timeout_s: float) -> dict[str, Any]:
@@ -419,6 +576,8 @@ class Engine:
                 if got == kind:
                     self.info.update(payload)
                     return payload
+                if got == "scan":  # the first scan can come before "ready"
+                    self.scan = payload
             elif not self.process.is_alive():
                 code = self.process.exitcode
                 self.stop()
@@ -461,6 +620,10 @@ class Engine:
                 self.info.update(last_recording=payload)
             elif kind == "rejected":
                 self.rejected.append(payload)
+            elif kind == "scan":
+                self.scan = payload
+            elif kind == "scan_failed":
+                self.scan_failures.append(payload)
         if self.error is None and not self.process.is_alive():
             self.error = f"engine process exited (code {self.process.exitcode})"
         return self.error
@@ -470,7 +633,7 @@ class Engine:
         return self.process.is_alive()
 
     def stop(self, timeout_s: float = 5.0) -> None:
-        """Stops the engine and frees the shared memory (idempotent)."""
+        """Stops the engine, its scan worker, and frees the shared memory (idempotent)."""
         if self.process.is_alive():
             with contextlib.suppress(OSError, BrokenPipeError):
                 self._conn.send(("stop", None))
@@ -478,6 +641,9 @@ class Engine:
             if self.process.is_alive():
                 self.process.terminate()
                 self.process.join(timeout_s)
+        if self.scan_worker is not None:
+            self.scan_worker.stop(timeout_s)  # it exits once the engine's end has closed
+        self._scan_folder.cleanup()
         if self._shm is not None:
             del self._buf
             self._shm.close()

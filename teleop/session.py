@@ -169,6 +169,7 @@ class Session:
         self._held = False
         self._fade = 1.0  # feedback gain: falls to 0 within FADE_S of a hold, rises after it
         self.step_index = 0
+        self.scene_version = 0  # scene changes applied (obstacles, materials)
         self.torque_saturations = 0
         # Per-stage cost of the last tick, in ns; the runners copy it out after each step.
         self.stage_ns = np.zeros(len(STAGE_NAMES), dtype=np.int64)
@@ -226,6 +227,7 @@ class Session:
                 raise ValueError(f"session: unknown event {event!r}")
             applied.append(event)
         if scene_changed:
+            self.scene_version += 1
             self.renderer.update_materials(self.world.materials())
             if self.surface is not None:
                 self.surface.scene_changed()

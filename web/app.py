@@ -26,7 +26,7 @@ import viser.uplot as uplot
 from viser.extras import ViserUrdf
 
 from haptics.config import CONTACT_MODEL_CHOICES
-from scene.config import RobotConfig
+from scene.config import CONTACT_SURFACES, RobotConfig
 from scene.materials import MATERIAL_NAMES, get_material
 from scene.robots import ROBOT_NAMES, load_robot, tool_pose
 from scene.world import PRESETS, layout_for, preset_boxes
@@ -40,6 +40,37 @@ TARGET_HZ = 20.0  # drags reach the engine at most this often (viser throttles t
 PLOT_SECONDS = 5.0
 PLOT_HZ = 10.0
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
+CLOUD_COLOURS = ("height", "material")
+OBSTACLE_SIZE_M = (0.04, 0.04, 0.04)
+
+
+def cloud_colours(
+    points_m: np.ndarray, labels: np.ndarray, label_materials: list[str], by: str
+) -> np.ndarray:
+    """(N, 3) uint8 colours of the scan points: by height (a viridis ramp) or by material.
+
+    Args:
+        points_m: (N, 3) the points.
+        labels: (N,) index into `label_materials`.
+        label_materials: each label's material name ("" for something without one: grey).
+        by: "height" or "material".
+    """
+    if by not in CLOUD_COLOURS:
+        raise ValueError(f"cloud colours: by={by!r}; use one of {CLOUD_COLOURS}")
+    if points_m.shape[0] == 0:
+        return np.zeros((0, 3), dtype=np.uint8)
+    if by == "height":
+        from matplotlib import colormaps
+
+        z = points_m[:, 2]
+        span = float(z.max() - z.min()) or 1.0
+        rgb = colormaps["viridis"]((z - z.min()) / span)[:, :3]
+    else:
+        table = np.array(
+            [get_material(m).color_rgb if m else (0.6, 0.6, 0.6) for m in label_materials]
+        )
+        rgb = table[labels]
+    return (255 * rgb).astype(np.uint8)
 
 
 @dataclass(frozen=True)
@@ -103,6 +134,10 @@ class TeleopApp:
         self.graphics_hz = 0.0
         self.drag_events = 0
         self.notice = ""  # the last message for the status line (a file played, an error)
+        self.cloud_version = 0  # the scan version the page shows
+        self.cloud_pushes = 0
+        self._cloud_node: Any = None
+        self._obstacles = 0
         self.engine = Engine(config, engine)
         # viser prints its banner on stdout; headless commands keep stdout for their JSON.
         with contextlib.redirect_stdout(sys.stderr):
@@ -141,19 +176,12 @@ class TeleopApp:
             dimensions=tuple(2 * h for h in layout.table_half_extents_m),
             position=layout.table_center_m,
         )
-        for handle in getattr(self, "_object_nodes", []):
+        for handle in getattr(self, "_object_nodes", {}).values():
             handle.remove()
-        self._object_nodes = []
+        self._object_nodes: dict[str, Any] = {}
+        self.cloud_version = 0  # a new scene: the next scan is pushed whatever its version
         for name, center, half, material_name in preset_boxes(layout, config.scene):
-            material = get_material(material_name, config.scene.material_set)
-            self._object_nodes.append(
-                scene.add_box(
-                    f"/world/{name}",
-                    color=tuple(int(255 * c) for c in material.color_rgb),
-                    dimensions=tuple(2 * h for h in half),
-                    position=center,
-                )
-            )
+            self._add_object(name, center, half, material_name)
         self.target = scene.add_transform_controls(
             "/target",
             scale=0.12,
@@ -184,6 +212,16 @@ class TeleopApp:
             head_length=0.02,
         )
 
+    def _add_object(self, name: str, center: Any, half: Any, material_name: str) -> None:
+        """Draws a scene object (a preset box, or an obstacle the engine reports)."""
+        material = get_material(material_name, self.config.scene.material_set)
+        self._object_nodes[name] = self.server.scene.add_box(
+            f"/world/{name}",
+            color=tuple(int(255 * c) for c in material.color_rgb),
+            dimensions=tuple(2 * h for h in half),
+            position=tuple(center),
+        )
+
     # -- gui --------------------------------------------------------------------------------
 
     def _build_gui(self) -> None:
@@ -209,6 +247,14 @@ class TeleopApp:
                 get_material(cfg.scene.block_material).friction_coefficient,
             )
             reset = gui.add_button("Reset")
+        with gui.add_folder("Scan"):
+            self.surface_dropdown = gui.add_dropdown(
+                "Haptic surface", CONTACT_SURFACES, initial_value=cfg.scene.contact_surface
+            )
+            self.colour_dropdown = gui.add_dropdown("Colour cloud by", CLOUD_COLOURS)
+            self.show_cloud = gui.add_checkbox("Show cloud", True)
+            scan = gui.add_button("Scan")
+            obstacle = gui.add_button("Add obstacle")
         with gui.add_folder("Rendering"):
             self.model_dropdown = gui.add_dropdown(
                 "Contact model", CONTACT_MODEL_CHOICES, initial_value=cfg.haptics.contact_model
@@ -275,6 +321,13 @@ class TeleopApp:
         self.material_dropdown.on_update(on_material)
         self.mu_slider.on_update(on_friction)
         reset.on_click(lambda _: put(("reset", None)))
+        scan.on_click(lambda _: put(("scan", None)))
+        obstacle.on_click(lambda _: put(("add_obstacle", None)))
+        self.surface_dropdown.on_update(
+            lambda _: put(("set", {"scene.contact_surface": self.surface_dropdown.value}))
+        )
+        self.colour_dropdown.on_update(lambda _: put(("recolour", None)))
+        self.show_cloud.on_update(lambda _: put(("recolour", None)))
         self.preset_dropdown.on_update(lambda _: put(("preset", self.preset_dropdown.value)))
 
         def setting(key: str, getter):
@@ -345,6 +398,7 @@ class TeleopApp:
             except queue.Empty:
                 break
             if kind in ("robot", "preset"):
+                self.engine.scan = None  # the old scene's cloud; the rebuilt engine scans anew
                 if kind == "robot":
                     self.engine.switch_robot(payload)
                     self.config = replace(self.config, robot=RobotConfig(name=payload))
@@ -357,6 +411,10 @@ class TeleopApp:
                 self.object_dropdown.options = self._object_names(self.config)
                 with self.intent.lock:
                     self.intent.target_world_m = None
+            elif kind == "add_obstacle":
+                self.engine.send("event", self._next_obstacle())
+            elif kind == "recolour":
+                self.cloud_version = 0  # pushed again by the next pass, in the new colours
             elif kind == "play":
                 self._script, self._script_start = payload, now
                 self._script_events = sorted(payload.events, key=lambda te: te[0])
@@ -384,6 +442,58 @@ class TeleopApp:
             self.engine.send("target", {"m": master.tolist(), "t": event_time})
             return now
         return last_sent
+
+    def _next_obstacle(self) -> dict[str, Any]:
+        """An obstacle event: a steel cube on the block, 7 cm beside the tool (along +y,
+        alternating sides), where the next slide will meet it."""
+        self._obstacles += 1
+        snap = self.engine.snapshot()
+        tool = snap_field(snap, "tool_world_m")
+        layout = layout_for(self.robot, self.config.scene)
+        side = 1.0 if self._obstacles % 2 else -1.0
+        size = OBSTACLE_SIZE_M
+        center = (
+            float(tool[0]),
+            float(tool[1]) + side * 0.07,
+            layout.block_top_z_m + 0.5 * size[2],
+        )
+        return {
+            "kind": "obstacle",
+            "name": f"obstacle_{self._obstacles}",
+            "center_m": list(center),
+            "size_m": list(size),
+            "material": "steel",
+        }
+
+    def _push_cloud(self) -> None:
+        """Pushes the latest scan's cloud (only when it changed) and draws new obstacles."""
+        scan = self.engine.scan
+        if scan is None or scan["version"] == self.cloud_version:
+            return
+        self.cloud_version = scan["version"]
+        for obj in scan.get("objects", []):
+            name, center, half, material = obj
+            if name not in self._object_nodes and name != "table":
+                self._add_object(name, center, half, material)
+        if not self.show_cloud.value:
+            if self._cloud_node is not None:
+                self._cloud_node.remove()
+                self._cloud_node = None
+            return
+        from teleop.scan_worker import load_cloud
+
+        try:
+            points, labels = load_cloud(scan["path"])
+        except (OSError, ValueError, KeyError) as err:  # the folder went with a stopped engine
+            self.notice = f"cannot show scan {scan['version']}: {err}"
+            return
+        materials = scan["materials"]
+        label_materials = [materials.get(name, "") for name in scan["label_names"]]
+        colours = cloud_colours(points, labels, label_materials, self.colour_dropdown.value)
+        self._cloud_node = self.server.scene.add_point_cloud(
+            "/scan/cloud", points, colours, point_size=0.004, point_shape="rounded"
+        )
+        self.cloud_pushes += 1
 
     def _forward_script(self, now: float) -> float:
         """The playing script's target (and due events) at 20 Hz, as a browser would send them."""
@@ -432,6 +542,7 @@ class TeleopApp:
             f"contact: {model}, normal {f('normal_force_n'):.2f} N, "
             f"penetration {1e3 * f('penetration_m'):.2f} mm",
         ]
+        lines.append(self._scan_status(snap))
         if f("recording"):
             lines.append(f"recording to `{self.engine.info.get('path', '?')}`")
         if self._script is not None:
@@ -444,6 +555,29 @@ class TeleopApp:
         if error:
             lines.append(f"**engine failed:** `{error.splitlines()[-1]}`")
         return "  \n".join(lines)
+
+    def _scan_status(self, snap: np.ndarray) -> str:
+        """The surface line: which surface renders, the scan behind it, and scan failures."""
+
+        def f(name: str) -> float:
+            return float(snap_field(snap, name)[0])
+
+        mode = CONTACT_SURFACES[int(f("surface_mode"))]
+        scan = self.engine.scan
+        line = f"haptic surface: {mode}"
+        if mode != "simulation":
+            line += f" v{f('surface_version'):.0f}, swap {f('swap_ms'):.1f} ms"
+        if scan is not None:
+            total = scan["timings_s"].get("total", 0.0)
+            line += (
+                f"; scan {scan['version']}: {scan['points']} points, "
+                f"{scan['triangles']} triangles, reconstructed in {total:.2f} s"
+            )
+        if f("scan_in_flight"):
+            line += "; scanning..."
+        if self.engine.scan_failures:
+            line += f"; scan failed: {self.engine.scan_failures[-1]['error'].splitlines()[-1]}"
+        return line
 
     def _loop(self) -> None:
         period = 1.0 / GRAPHICS_HZ
@@ -458,6 +592,7 @@ class TeleopApp:
                     snap = self.engine.snapshot()
                     with self.server.atomic():
                         self._draw(snap)
+                    self._push_cloud()
                     if now - last_plot >= 1.0 / PLOT_HZ:
                         last_plot = now
                         self._plot(snap)
