@@ -3,9 +3,9 @@
 Rendering a scan (~0.3 s) and meshing it (~0.3-0.7 s) hold the GIL for their whole length, so
 they cannot share a process with the 1 kHz engine. The worker keeps its own pybullet world,
 brings it to the state a request describes (objects, materials, robot pose: the arm occludes the
-scan as it would a real scanner), scans it and writes the reconstruction to a file (`.npz`) in the session's scan folder. Only
-the path travels over the pipes: a 0.5 MB message would block the engine's send until
-the reader drained it, and a tick must never wait on another process.
+scan as it would a real scanner), scans it and writes the reconstruction to a file (`.npz`) in
+the session's scan folder. Only the path travels over the pipes: a 0.5 MB message would block
+the engine's send until the reader drained it, and a tick must never wait on another process.
 The engine process talks to it over its own pipe; the UI process starts and stops it.
 """
 
