@@ -127,9 +127,12 @@ def reconstruct(
             f"(need {config.min_points}); is the scanner looking at the table?"
         )
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    origin = pcd.get_min_bound() - 0.5 * config.voxel_m  # Open3D's own voxel grid origin
     pcd = pcd.voxel_down_sample(config.voxel_m)
+    voxel_labels = _voxel_labels(pts, labels, np.asarray(pcd.points), origin, config.voxel_m)
     t["downsample"] = time.perf_counter()
-    pcd, _ = pcd.remove_statistical_outlier(config.outlier_neighbours, config.outlier_std_ratio)
+    pcd, kept = pcd.remove_statistical_outlier(config.outlier_neighbours, config.outlier_std_ratio)
+    cloud_labels = voxel_labels[np.asarray(kept, dtype=np.int64)].astype(np.int32)
     t["outliers"] = time.perf_counter()
     n = len(pcd.points)
     if n < config.min_points:
@@ -161,11 +164,8 @@ def reconstruct(
         raise ScanError(f"scan: {n} points gave no surface ({config.method})")
     triangles = _face_scanner(vertices, triangles, scanner)
     cloud = np.asarray(pcd.points, dtype=float).copy()
-    tree = cKDTree(pts)
-    _, nearest = tree.query(cloud)
-    cloud_labels = labels[nearest].astype(np.int32)
-    _, nearest = tree.query(vertices[triangles].mean(axis=1))
-    triangle_labels = labels[nearest].astype(np.int32)
+    _, nearest = cKDTree(cloud).query(vertices[triangles].mean(axis=1))
+    triangle_labels = cloud_labels[nearest]
     t["label"] = time.perf_counter()
     stages = ("crop", "downsample", "outliers", "normals", "mesh", "decimate", "label")
     # "decimate" includes the smoothing.
@@ -186,6 +186,24 @@ def reconstruct(
         timings,
         config.method,
     )
+
+
+def _voxel_labels(
+    raw: np.ndarray, raw_labels: np.ndarray, down: np.ndarray, origin: np.ndarray, voxel_m: float
+) -> np.ndarray:
+    """The label of each down-sampled point: that of a scan point in the same voxel (a voxel's
+    mean lies inside it, so its key finds it)."""
+    shift = np.floor((raw.min(axis=0) - origin) / voxel_m).astype(np.int64)
+    raw_ijk = np.floor((raw - origin) / voxel_m).astype(np.int64) - shift
+    down_ijk = np.floor((down - origin) / voxel_m).astype(np.int64) - shift
+    down_ijk = np.clip(down_ijk, 0, raw_ijk.max(axis=0))
+
+    def key(ijk: np.ndarray) -> np.ndarray:
+        return (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
+
+    keys, first = np.unique(key(raw_ijk), return_index=True)
+    pos = np.clip(np.searchsorted(keys, key(down_ijk)), 0, keys.size - 1)
+    return raw_labels[first[pos]]
 
 
 def _mesh(pcd: o3d.geometry.PointCloud, config: ReconstructionConfig) -> o3d.geometry.TriangleMesh:

@@ -75,11 +75,21 @@ class SurfaceIndex:
 
     def closest(self, point_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
         """The closest surface point to `point_m` (3,): (point (3,), face normal (3,), label)."""
-        self._query[0] = point_m
+        x, y, z = (float(v) for v in point_m)
+        cx, cy, cz, nx, ny, nz, label = self.closest_xyz(x, y, z)
+        return np.array((cx, cy, cz)), np.array((nx, ny, nz)), label
+
+    def closest_xyz(
+        self, x: float, y: float, z: float
+    ) -> tuple[float, float, float, float, float, float, str]:
+        """`closest` in plain floats: (cx, cy, cz, nx, ny, nz, label); the per-tick form
+        (small numpy arrays cost ~1 us an operation, floats ~50 ns)."""
+        q = self._query
+        q[0, 0], q[0, 1], q[0, 2] = x, y, z
         r = self._scene.compute_closest_points(self._query_tensor)
-        c = r["points"].numpy()[0].astype(float)
-        n = r["primitive_normals"].numpy()[0].astype(float)
-        return c, n, self._triangle_names[int(r["primitive_ids"].numpy()[0])]
+        cx, cy, cz = r["points"].numpy()[0].tolist()
+        nx, ny, nz = r["primitive_normals"].numpy()[0].tolist()
+        return cx, cy, cz, nx, ny, nz, self._triangle_names[int(r["primitive_ids"].numpy()[0])]
 
     def distances(self, points_m: np.ndarray) -> np.ndarray:
         """(N,) unsigned distances of (N, 3) points to the surface (batched, for evaluation)."""
@@ -186,17 +196,17 @@ def proxy_step(
         (new state, contact record). The record's `penetration_m` is the goal's depth past the
         proxy along the normal; its forces are zero (the session adds the simulation's).
     """
-    gx, gy, gz = float(goal_m[0]), float(goal_m[1]), float(goal_m[2])
+    # Plain floats throughout: this runs every tick, and 3-vectors in numpy cost ~1 us an op.
+    gx, gy, gz = (float(v) for v in goal_m)
     if state.query_dist_m >= 0.0:
-        q = state.query_m
-        moved = math.sqrt((gx - q[0]) ** 2 + (gy - q[1]) ** 2 + (gz - q[2]) ** 2)
+        qx, qy, qz = state.query_m.tolist()
+        moved = math.sqrt((gx - qx) ** 2 + (gy - qy) ** 2 + (gz - qz) ** 2)
         # The distance to a surface changes no faster than the point moves (1-Lipschitz).
         if state.query_dist_m - moved > radius_m + skin_m + margin_m:
-            goal = np.array((gx, gy, gz))
             return (
                 ProxyState(
                     False,
-                    goal,
+                    np.array((gx, gy, gz)),
                     state.point_m,
                     state.normal,
                     state.body,
@@ -207,45 +217,51 @@ def proxy_step(
                 ),
                 NO_CONTACT,
             )
-    goal = np.array((gx, gy, gz))
-    c, n_face, body = index.closest(goal)
-    dvec = goal - c
-    dist = math.sqrt(float(dvec @ dvec))
-    if state.in_contact and float((state.proxy_m - c) @ n_face) < -_BEHIND_TOLERANCE_M:
-        # The closest face turns its back to the proxy: the goal went through a surface (a thin
-        # shell, a gap). The proxy stays on the side it came from, on the plane it touched.
-        c, n_face, body = state.point_m, state.normal, state.body
-        dvec = goal - c
-    s = float(dvec @ n_face)
+    cx, cy, cz, nx, ny, nz, body = index.closest_xyz(gx, gy, gz)
+    dist = math.sqrt((gx - cx) ** 2 + (gy - cy) ** 2 + (gz - cz) ** 2)
+    if state.in_contact:
+        px, py, pz = state.proxy_m.tolist()
+        if (px - cx) * nx + (py - cy) * ny + (pz - cz) * nz < -_BEHIND_TOLERANCE_M:
+            # The closest face turns its back to the proxy: the goal went through a surface
+            # (a thin shell, a gap). The proxy stays on the side it came from, on the plane it
+            # touched.
+            cx, cy, cz = state.point_m.tolist()
+            nx, ny, nz = state.normal.tolist()
+            body = state.body
+    dx, dy, dz = gx - cx, gy - cy, gz - cz
+    s = dx * nx + dy * ny + dz * nz
     if s > _BEHIND_TOLERANCE_M and dist > 0.0:
-        normal = dvec / dist  # in front: the sphere against its closest point (edges included)
+        # In front of the face: the sphere against its closest point (edges and corners too).
+        ux, uy, uz = dx / dist, dy / dist, dz / dist
         depth = radius_m - dist
     else:
-        normal = n_face  # on or behind the surface: pushed out along the face normal
+        ux, uy, uz = nx, ny, nz  # on or behind the surface: pushed out along the face normal
         depth = radius_m - s
-    queried = (goal, dist if s > 0 else 0.0)
+    query_m = np.array((gx, gy, gz))
+    query_dist = dist if s > 0.0 else 0.0
     if depth <= -skin_m:
         return (
             ProxyState(
                 False,
-                goal,
+                query_m,
                 state.point_m,
                 state.normal,
                 state.body,
-                queried[0],
-                queried[1],
+                query_m,
+                query_dist,
                 state.queries + 1,
                 state.skipped,
             ),
             NO_CONTACT,
         )
     depth = max(depth, 0.0)
-    proxy = goal + depth * normal
+    normal = np.array((ux, uy, uz))
+    proxy = np.array((gx + depth * ux, gy + depth * uy, gz + depth * uz))
     point = proxy - radius_m * normal
-    for a in (normal, point):
-        a.flags.writeable = False
+    normal.flags.writeable = False
+    point.flags.writeable = False
     new = ProxyState(
-        True, proxy, point, normal, body, queried[0], queried[1], state.queries + 1, state.skipped
+        True, proxy, point, normal, body, query_m, query_dist, state.queries + 1, state.skipped
     )
     record = ContactRecord(
         in_contact=True,

@@ -443,19 +443,28 @@ class _EngineLoop:
             while True:
                 start, lateness = grid.wait()  # type: ignore[misc]
                 rebuild: Config | None = None
+                rebuild_kind = ""
                 while conn.poll():  # commands: non-blocking, every tick
                     kind, payload = conn.recv()
                     if kind == "stop":
                         return
                     try:
-                        rebuild = self.command(kind, payload) or rebuild
+                        new = self.command(kind, payload)
                     except (ValueError, TypeError, KeyError, OSError) as err:
                         self.refuse(kind, err)  # bad input is refused; the session goes on
+                        continue
+                    if new is not None:
+                        rebuild, rebuild_kind = new, kind
                 if rebuild is not None:
                     self.session.close()
-                    self._build(rebuild)
+                    previous = self.config
+                    try:
+                        self._build(rebuild)
+                    except ValueError as err:  # a config only the build can refuse (a scan
+                        self.refuse(rebuild_kind, err)  # that sees nothing): keep the old one
+                        self._build(previous)
                     self.counters["rebuilds"] += 1
-                    conn.send(("rebuilt", {"robot": rebuild.robot.name}))
+                    conn.send(("rebuilt", {"robot": self.config.robot.name}))
                     grid.restart()  # the rebuild took a while: start afresh, drop nothing
                     continue
                 self._tick(grid, start, lateness, late_us)

@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parent.parent
 def test_a_script_played_into_the_page_presses_the_block() -> None:
     script = load_script(ROOT / "scenarios/press_block.toml")
     config = replace(script.config, web=WebConfig("127.0.0.1", free_port()))
-    app = TeleopApp(config, EngineConfig(realtime_priority=False))
+    app = TeleopApp(config, EngineConfig(realtime_priority=False, scan_worker=False))
     try:
         app.play(script)
         deadline = time.monotonic() + 20.0
@@ -42,7 +42,7 @@ def test_a_non_loopback_host_warns_that_anyone_can_drive() -> None:
         warnings.simplefilter("always")
         app = TeleopApp(
             replace(Config(), web=WebConfig("0.0.0.0", free_port())),
-            EngineConfig(realtime_priority=False),
+            EngineConfig(realtime_priority=False, scan_worker=False),
         )
         app.stop()
     assert any("anyone who can reach port" in str(w.message) for w in caught)

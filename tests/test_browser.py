@@ -79,3 +79,21 @@ def test_switching_the_robot_loads_the_tx60l(app, page) -> None:
     assert app.state()["robot"] == "tx60l"
     page.wait_for_timeout(2000)
     page.screenshot(path=str(ARTIFACTS / "tx60l.png"))
+
+
+def test_add_obstacle_rescans_and_the_page_shows_the_new_cloud(app, page) -> None:
+    """The page's buttons: the cloud arrives, Add obstacle rescans, the cloud is pushed again."""
+    wait_until(lambda: app.cloud_version >= 1, 60, "the first scan in the page")
+    pushes, version = app.cloud_pushes, app.cloud_version
+    page.get_by_role("button", name="Add obstacle").click()
+    wait_until(lambda: app.cloud_version > version, 60, "the rescan after the obstacle")
+    assert app.cloud_pushes == pushes + 1  # pushed once per scan, not every frame
+    assert any(name.startswith("obstacle_") for name in app._object_nodes)
+    scan = app.engine.scan
+    assert any(name.startswith("obstacle_") for name in scan["label_names"])
+    page.wait_for_timeout(1000)
+    page.screenshot(path=str(ARTIFACTS / "obstacle_scan.png"))
+    # The Scan button rescans the same scene.
+    version = app.cloud_version
+    page.get_by_role("button", name="Scan").click()
+    wait_until(lambda: app.cloud_version > version, 60, "the rescan from the Scan button")

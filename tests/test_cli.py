@@ -37,6 +37,27 @@ def test_bench_json_prints_exactly_one_object_with_the_documented_keys(robot: st
     assert paced["max_gap_us"] >= 900.0  # ticks are paced, never back to back
 
 
+def test_bench_scan_json_has_the_documented_keys() -> None:
+    proc = _run("bench", "--scan", "--repeats", "1", "--steps", "300", "--json")
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(proc.stdout)
+    assert set(r) >= {
+        "points",
+        "scan_s",
+        "reconstruct_s",
+        "index_s",
+        "total_s",
+        "query_us",
+        "chamfer_mm",
+        "hausdorff_mm",
+        "press_force_rms_n",
+    }
+    assert set(r["query_us"]) == {"p50", "p99"} and r["press_steps"] == 600
+    assert r["points"] > 100_000  # a 640 x 480 scan, less what the scanner cannot measure
+    assert r["total_s"] >= r["scan_s"] + r["reconstruct_s"]
+    assert 0.0 < r["chamfer_mm"] < 1.0 and r["press_force_rms_n"] >= 0.0
+
+
 def test_bench_table_is_the_default() -> None:
     proc = _run("bench", "--steps", "200", "--seconds", "0")
     assert proc.returncode == 0, proc.stderr

@@ -25,7 +25,7 @@ def _wait(engine: Engine, name: str, predicate, timeout_s: float = 10.0) -> np.n
 
 @pytest.fixture(scope="module")
 def engine():
-    with Engine(Config(), EngineConfig(realtime_priority=False)) as e:
+    with Engine(Config(), EngineConfig(realtime_priority=False, scan_worker=False)) as e:
         yield e
 
 
@@ -71,7 +71,7 @@ def test_seqlock_reader_refuses_a_torn_write() -> None:
 
 
 def test_bad_commands_are_refused_and_the_engine_keeps_running() -> None:
-    e = Engine(Config(), EngineConfig(realtime_priority=False))
+    e = Engine(Config(), EngineConfig(realtime_priority=False, scan_worker=False))
     pid = e.process.pid
     e.send("event", {"kind": "material", "object": "nowhere", "material": "steel"})
     e.send("set", {"haptics.ramp_t0_s": "fast"})
@@ -96,7 +96,7 @@ def test_bad_commands_are_refused_and_the_engine_keeps_running() -> None:
 
 
 def test_a_killed_engine_is_noticed() -> None:
-    e = Engine(Config(), EngineConfig(realtime_priority=False))
+    e = Engine(Config(), EngineConfig(realtime_priority=False, scan_worker=False))
     os.kill(e.process.pid, signal.SIGKILL)
     e.process.join(5)
     assert "exited" in (e.poll_error() or "")
@@ -108,7 +108,7 @@ def test_a_bad_config_fails_at_start_with_the_engines_error() -> None:
 
     bad = replace(Config(), scene=replace(Config().scene, block_material="unobtainium"))
     with pytest.raises(EngineError, match="unobtainium"):
-        Engine(bad, EngineConfig(realtime_priority=False))
+        Engine(bad, EngineConfig(realtime_priority=False, scan_worker=False))
 
 
 def test_the_engine_records_a_replayable_session(engine: Engine, tmp_path) -> None:
@@ -130,3 +130,72 @@ def test_the_engine_records_a_replayable_session(engine: Engine, tmp_path) -> No
 
     report = replay(recording, tolerance=0.0)
     assert report["ok"], report["deviation"]
+
+
+def _wait_value(engine: Engine, name: str, predicate, timeout_s: float) -> np.ndarray:
+    """Like `_wait`, while sending 20 Hz targets so the watchdog stays quiet."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        engine.send("target", [0.0, 0.0, 0.0])
+        snap = engine.snapshot()
+        if predicate(field(snap, name)[0]):
+            return snap
+        time.sleep(0.05)
+    raise AssertionError(f"{name} never satisfied the condition; last {field(snap, name)}")
+
+
+def test_an_obstacle_reaches_the_haptic_surface_without_blocking_the_engine() -> None:
+    from dataclasses import replace
+
+    config = replace(Config(), scene=replace(Config().scene, contact_surface="scan"))
+    with Engine(config, EngineConfig(realtime_priority=False)) as engine:
+        assert engine.scan is not None and engine.scan["haptic"]  # the first scan, at start
+        snap = _wait_value(engine, "surface_version", lambda v: v == 1, 5)
+        step0, t0 = field(snap, "step")[0], time.monotonic()
+        engine.send(
+            "event",
+            {
+                "kind": "obstacle",
+                "name": "post",
+                "center_m": [0.307, 0.08, 0.51],
+                "size_m": [0.04, 0.04, 0.04],
+                "material": "steel",
+            },
+        )
+        snap = _wait_value(engine, "surface_version", lambda v: v == 2, 30)
+        span_s, ticks = time.monotonic() - t0, field(snap, "step")[0] - step0
+        engine.poll_error()
+        assert engine.scan["version"] == 2 and "post" in engine.scan["label_names"]
+        assert any(obj[0] == "post" for obj in engine.scan["objects"])
+        # The scan and the reconstruction (~1 s) ran in the worker: the engine kept ticking
+        # (a blocking rebuild would execute no tick for its length), and the most it spent on
+        # scans in any one tick (requests, reading the file, building the index) is small.
+        assert ticks > 0.6 * 1000 * span_s, (ticks, span_s)
+        assert field(snap, "scan_work_max_ms")[0] < 25.0
+        assert 0.0 < field(snap, "swap_ms")[0] < 25.0
+
+
+def test_a_scan_that_sees_nothing_is_reported_and_the_engine_goes_on() -> None:
+    with Engine(Config(), EngineConfig(realtime_priority=False)) as engine:
+        # Simulation haptics: the worker scans for the page; aim the scanner at the sky.
+        engine.send("set", {"scene.scanner.look_at_offset_m": [0.0, 0.0, 5.0]})
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not engine.scan_failures:
+            engine.send("target", [0.0, 0.0, 0.0])
+            engine.poll_error()
+            time.sleep(0.05)
+        assert engine.scan_failures, "the failed scan was never reported"
+        assert "looking at the table" in engine.scan_failures[-1]["error"]
+        assert engine.poll_error() is None and engine.alive()
+        # The same setting with scan haptics: the first scan of the rebuilt session fails, the
+        # command is refused with the reason, and the old session runs on.
+        engine.send("set", {"scene.contact_surface": "scan"})
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not engine.rejected:
+            engine.send("target", [0.0, 0.0, 0.0])
+            engine.poll_error()
+            time.sleep(0.05)
+        assert engine.rejected and "looking at the table" in engine.rejected[-1]["error"]
+        # The old configuration is rebuilt (a fresh session: step 0) and ticks.
+        snap = _wait_value(engine, "step", lambda step: step > 500, 10)
+        assert field(snap, "surface_mode")[0] == 0  # still the simulation

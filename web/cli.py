@@ -72,6 +72,19 @@ def _parser() -> argparse.ArgumentParser:
         "for --seconds (default 10): engine period error, graphics rate, drag latency",
     )
     bench.add_argument(
+        "--scan",
+        action="store_true",
+        help="instead: scan the block scene (640 x 480), reconstruct and index it (timed, "
+        "median of --repeats), the per-tick query cost, Chamfer/Hausdorff against the true "
+        "boxes, and the force error of the scripted press on the scan against the true block",
+    )
+    bench.add_argument(
+        "--repeats",
+        type=int,
+        default=3,
+        help="with --scan: scans to time (default 3)",
+    )
+    bench.add_argument(
         "--filters",
         action="store_true",
         help="instead: each motion filter on the standard tremor signal (jitter removed, delay, "
@@ -321,6 +334,16 @@ def _main(args: argparse.Namespace, out: Any) -> int:
 
             robot_spec(args.robot)
             result, table = run_ui_bench(args.robot, args.seconds, fifo=True), ui_table
+        elif args.command == "bench" and args.scan:
+            from teleop.bench_scan import run_scan_bench, scan_table
+
+            robot_spec(args.robot)
+            bar, progress = _progress_bar("scan bench", "part")
+            try:
+                result = run_scan_bench(args.robot, args.repeats, args.steps * 2, progress)
+            finally:
+                bar.close()
+            table = scan_table
         elif args.command == "bench" and args.filters:
             from teleop.bench_filters import filter_table, run_filter_bench
 
