@@ -9,8 +9,9 @@ that record and the robot state; they never push on the simulation.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pybullet as p
@@ -192,17 +193,32 @@ class PhysicsWorld:
 
     def set_material(self, name: str, material: Material) -> None:
         """Changes an object's material (friction and, for soft ones, contact compliance)."""
-        try:
-            obj = self.objects[name]
-        except KeyError:
-            raise ValueError(
-                f"scene: no object named {name!r}; objects: {', '.join(self.objects)}"
-            ) from None
+        obj = self._object(name)
         # pybullet cannot turn a compliant contact back into a rigid one, so the body is
         # rebuilt with the new material (static boxes: cheap, between steps).
         p.removeBody(obj.body, physicsClientId=self.client)
         del self.body_names[obj.body]
         self._create_box(name, obj.center_m, obj.half_extents_m, material)
+
+    def move_box(self, name: str, center_m: Sequence[float]) -> None:
+        """Moves a static box to a new centre (between steps)."""
+        obj = self._object(name)
+        center = tuple(float(c) for c in center_m)
+        if len(center) != 3 or not all(math.isfinite(c) for c in center):
+            raise ValueError(f"scene: move {name!r} needs a finite (x, y, z), got {center_m}")
+        p.resetBasePositionAndOrientation(
+            obj.body, center, (0.0, 0.0, 0.0, 1.0), physicsClientId=self.client
+        )
+        self.objects[name] = replace(obj, center_m=center)
+
+    def _object(self, name: str) -> SceneObject:
+        """The object named `name`, or an error that lists the objects."""
+        try:
+            return self.objects[name]
+        except KeyError:
+            raise ValueError(
+                f"scene: no object named {name!r}; objects: {', '.join(self.objects)}"
+            ) from None
 
     def materials(self) -> dict[str, Material]:
         """Object name -> material, for the renderer."""

@@ -56,13 +56,23 @@ class AddObstacle:
     kind: str = "obstacle"
 
 
-Event = Clutch | Hold | SetMaterial | SetFriction | AddObstacle
+@dataclass(frozen=True)
+class MoveObject:
+    """An object moves: its centre goes to `center_m` (world frame, metres)."""
+
+    object: str
+    center_m: tuple[float, float, float]
+    kind: str = "move"
+
+
+Event = Clutch | Hold | SetMaterial | SetFriction | AddObstacle | MoveObject
 EVENT_KINDS: dict[str, type] = {
     "clutch": Clutch,
     "hold": Hold,
     "material": SetMaterial,
     "friction": SetFriction,
     "obstacle": AddObstacle,
+    "move": MoveObject,
 }
 
 

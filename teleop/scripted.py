@@ -22,7 +22,7 @@ A script names its settings, a master path, optional jitter and timed events:
     outlier_amplitude_mm = 5.0
     seed = 1
 
-    [[event]]                             # clutch | material | obstacle
+    [[event]]                             # clutch | material | friction | obstacle | move
     t_s = 1.0
     kind = "obstacle"
     name = "box"

@@ -22,7 +22,15 @@ if TYPE_CHECKING:
     from teleop.haptic_surface import HapticSurface
 from teleop.config import Config
 from teleop.control import ImpedanceGains, cartesian_impedance
-from teleop.events import AddObstacle, Clutch, Event, Hold, SetFriction, SetMaterial
+from teleop.events import (
+    AddObstacle,
+    Clutch,
+    Event,
+    Hold,
+    MoveObject,
+    SetFriction,
+    SetMaterial,
+)
 from teleop.master.device import (
     DeviceState,
     MasterState,
@@ -222,6 +230,9 @@ class Session:
                 material = get_material(event.material, self.config.scene.material_set)
                 half = tuple(0.5 * s for s in event.size_m)
                 self.world.add_box(event.name, event.center_m, half, material)
+                scene_changed = True
+            elif isinstance(event, MoveObject):
+                self.world.move_box(event.object, event.center_m)
                 scene_changed = True
             else:
                 raise ValueError(f"session: unknown event {event!r}")

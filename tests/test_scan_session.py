@@ -10,7 +10,7 @@ import pytest
 from scene.robots import RobotModel
 from scene.surface import ProxyState, proxy_step
 from teleop.config import Config
-from teleop.events import AddObstacle
+from teleop.events import AddObstacle, MoveObject
 from teleop.session import Session
 
 
@@ -51,6 +51,13 @@ def test_an_obstacle_changes_the_scanned_surface_within_one_scan(panda: RobotMod
         _, after = proxy_step(surface.index, ProxyState(), above, 0.025)
         assert after.in_contact and after.body == "post"
         assert after.penetration_m == pytest.approx(0.005, abs=1.5e-3)  # within the scan's error
+        # The post moves 6 cm along -x: the next scan has it there, and not where it was.
+        session.command(MoveObject("post", (cx - 0.06, cy + 0.08, top + 0.02)))
+        session.step(session.dt_s)
+        assert surface.status().version == 3
+        _, old = proxy_step(surface.index, ProxyState(), above, 0.025)
+        _, new = proxy_step(surface.index, ProxyState(), above - [0.06, 0.0, 0.0], 0.025)
+        assert not old.in_contact and new.in_contact and new.body == "post"
 
 
 def test_a_scan_session_presses_the_block_close_to_the_true_one(panda: RobotModel) -> None:
@@ -65,3 +72,11 @@ def test_a_scan_session_presses_the_block_close_to_the_true_one(panda: RobotMode
 def test_an_unknown_contact_surface_is_named(panda: RobotModel) -> None:
     with pytest.raises(ValueError, match="contact_surface='lidar'"):
         Session(_config("lidar"), robot=panda)
+
+
+def test_a_move_of_a_missing_object_names_the_objects(panda: RobotModel) -> None:
+    with Session(_config("simulation"), robot=panda) as session:
+        session.command(MoveObject("ghost", (0.0, 0.0, 0.5)))
+        with pytest.raises(ValueError, match="no object named 'ghost'; objects: table, block"):
+            session.apply_events()
+        session.step(session.dt_s)  # the session goes on

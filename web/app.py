@@ -471,10 +471,14 @@ class TeleopApp:
         if scan is None or scan["version"] == self.cloud_version:
             return
         self.cloud_version = scan["version"]
-        for obj in scan.get("objects", []):
-            name, center, half, material = obj
-            if name not in self._object_nodes and name != "table":
-                self._add_object(name, center, half, material)
+        for name, center, half, material in scan.get("objects", []):
+            if name == "table":
+                continue
+            node = self._object_nodes.get(name)
+            if node is None:
+                self._add_object(name, center, half, material)  # an obstacle appeared
+            else:
+                node.position = tuple(center)  # it may have moved
         if not self.show_cloud.value:
             if self._cloud_node is not None:
                 self._cloud_node.remove()
