@@ -211,6 +211,13 @@ class PhysicsWorld:
         )
         self.objects[name] = replace(obj, center_m=center)
 
+    def remove_box(self, name: str) -> None:
+        """Removes a box from the world (between steps)."""
+        obj = self._object(name)
+        p.removeBody(obj.body, physicsClientId=self.client)
+        del self.body_names[obj.body]
+        del self.objects[name]
+
     def _object(self, name: str) -> SceneObject:
         """The object named `name`, or an error that lists the objects."""
         try:

@@ -117,13 +117,22 @@ def _worker_main(conn: Any, folder: str) -> None:
                         world.close()
                     world = PhysicsWorld(load_robot(config.robot), config.scene)
                     built_from = key
-                for name, center, half, material in payload["objects"]:
+                wanted = {name: rest for name, *rest in payload["objects"]}
+                for name in [n for n in world.objects if n not in wanted]:
+                    world.remove_box(name)  # from a session that has since been reset
+                for name, (center, half, material) in wanted.items():
                     mat = get_material(material, config.scene.material_set)
                     current = world.objects.get(name)
+                    if current is not None and tuple(current.half_extents_m) != tuple(half):
+                        world.remove_box(name)
+                        current = None
                     if current is None:
                         world.add_box(name, tuple(center), tuple(half), mat)
-                    elif current.material.name != mat.name:
+                        continue
+                    if current.material.name != mat.name:
                         world.set_material(name, mat)
+                    if tuple(world.objects[name].center_m) != tuple(center):
+                        world.move_box(name, center)
                 world.reset(payload["q_rad"])
                 _, rec = scan_scene(world, config.scene, scans)
                 scans += 1
