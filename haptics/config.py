@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 CONTACT_MODEL_CHOICES = ("material", "rigid", "hertz", "kelvin_voigt", "pybullet")
 FRICTION_MODEL_CHOICES = ("coulomb", "hertz", "none")
@@ -28,6 +28,7 @@ class HapticsConfig:
         force_scale: slave-to-master force scaling.
         max_force_rate_n_per_s: force-rate limit on the feedback (0 = off).
         max_feedback_force_n: the master's maximum force (Omega.3: 12 N); the clamp is last.
+        sensorless: the simulated drives and the sensorless force estimator (001).
     """
 
     contact_model: str = "material"
@@ -46,3 +47,49 @@ class HapticsConfig:
     force_scale: float = 1.0
     max_force_rate_n_per_s: float = 0.0
     max_feedback_force_n: float = 12.0
+    sensorless: SensorlessConfig = field(default_factory=lambda: SensorlessConfig())
+
+
+@dataclass(frozen=True)
+class SensorlessConfig:
+    """The simulated joint drives and the sensorless force estimator (001 eq 1-4, 8).
+
+    Off by default: on, the simulation takes joint friction (eq 4, the truth) off the commanded
+    torque and synthesises motor currents with noise; the estimator recovers the external force
+    from them with identified parameters that are off by the stated errors. Friction figures are
+    for an 87 N m joint and scale with each joint's torque limit.
+
+    Args:
+        enabled: simulate the drives and run the estimator.
+        gear_ratio, torque_constant_nm_per_a, rotor_inertia_kg_m2: N, K_t, J_m (eq 2), motor side.
+        alpha_c_nm, alpha_cl, alpha_sl, beta_l_rad_s, alpha_v_nm, beta_v_rad_s: eq 4's truth.
+        sign_eps_rad_s: the truth's sgn(qd) is tanh(qd / eps) (a step chatters at rest).
+        friction_error: the identified model's constant and viscous terms are (1 + error) times
+            the truth, its load terms (1 - error) times (a stated, deliberate mismatch).
+        drive_error: the identified K_t is (1 + drive_error) times the truth.
+        current_noise_a: Gaussian current-sensor noise, per joint.
+        velocity_noise_rad_s: Gaussian joint-velocity noise (encoder differentiation).
+        qdd_cutoff_hz: the first-order low-pass on the differentiated velocity (001 sec II-A;
+            applied to tau_ext as a whole, see haptics/sensorless.py). 100 Hz: on the flat
+            block under the hybrid controller 20 Hz gave 6.5 N estimation RMSE, 50 Hz 1.9 N,
+            100 Hz 1.1 N.
+        seed: the noise generator's seed.
+    """
+
+    enabled: bool = False
+    gear_ratio: float = 100.0
+    torque_constant_nm_per_a: float = 0.1
+    rotor_inertia_kg_m2: float = 2e-5
+    alpha_c_nm: float = 0.6
+    alpha_cl: float = 0.005
+    alpha_sl: float = 0.01
+    beta_l_rad_s: float = 0.05
+    alpha_v_nm: float = 0.8
+    beta_v_rad_s: float = 0.3
+    sign_eps_rad_s: float = 0.002
+    friction_error: float = 0.1
+    drive_error: float = 0.02
+    current_noise_a: float = 0.005
+    velocity_noise_rad_s: float = 1e-4
+    qdd_cutoff_hz: float = 100.0
+    seed: int = 0

@@ -13,6 +13,58 @@ from teleop.master.sources import ScriptConfig
 
 
 @dataclass(frozen=True)
+class HybridForceConfig:
+    """001 Table I, and what this implementation adds (marked "ours").
+
+    Args:
+        period_s: T, the outer loop's period (4 ms).
+        stiffness_n_per_m, damping_n_s_per_m, inertia_kg: K_x, D_x, B_x of the impedance model.
+        integral_gain: eta (0.13).
+        desired_force_n: F_d (50 N).
+        speed_m_s: v, the reference's speed in the experiments (5 mm/s).
+        orientation_gain: k_p (0.01).
+        history: positions in the profile regression (100).
+        integral_limit_n: ours: the integral term is clamped (no windup before contact).
+        max_amendment_m: ours: |e| is clamped.
+        min_normal_force_n: ours: below this the normal is not re-estimated (kept).
+        normal_smoothing: ours: each period the normal moves this share of the way to eq 37's
+            (impacts and slip make eq 37 jump; x_d = x_r + e s_n would jump by |e| with it).
+        max_amendment_speed_m_s: ours: |de/dt| is limited (the approach to the surface: without
+            it e reaches -F_d/K = -5 cm within 0.1 s and the tool hits the surface at 0.3 m/s).
+        joint_bandwidth_hz, joint_damping_ratio: ours: the inner joint position loop.
+        ik_damping: ours: damped least squares in the inverse kinematics.
+        force_source: "estimated" (the sensorless estimate; needs haptics.sensorless.enabled) or
+            "sensor" (the simulation's contact force, as an F/T sensor would give it).
+        adjust_orientation: turn the tool toward the predicted normal (eq 38-42).
+        predict_profile: correct the reference height by the profile (eq 27-33).
+    """
+
+    period_s: float = 0.004
+    stiffness_n_per_m: float = 1000.0
+    damping_n_s_per_m: float = 20.0
+    inertia_kg: float = 1.0
+    integral_gain: float = 0.13
+    desired_force_n: float = 50.0
+    speed_m_s: float = 0.005
+    orientation_gain: float = 0.01
+    history: int = 100
+    integral_limit_n: float = 100.0
+    max_amendment_m: float = 0.05
+    min_normal_force_n: float = 5.0
+    normal_smoothing: float = 0.05
+    max_amendment_speed_m_s: float = 0.02
+    joint_bandwidth_hz: float = 15.0
+    joint_damping_ratio: float = 1.0
+    ik_damping: float = 1e-3
+    force_source: str = "estimated"
+    adjust_orientation: bool = True
+    predict_profile: bool = True
+
+
+FORCE_SOURCES = ("estimated", "sensor")
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
     """Cartesian impedance (seed 002) with null-space damping for redundant arms.
 
@@ -22,12 +74,18 @@ class ControllerConfig:
         null_damping_nm_s_per_rad: joint damping projected into the null space (Panda only).
         null_stiffness_nm_per_rad: a weak posture spring toward home in the null space, so the
             elbow does not drift over long sessions.
+        mode: "impedance" (the operator's target, Cartesian impedance) or "hybrid_force" (001's
+            normal-force controller: the target gives the tangential motion, the controller
+            holds `hybrid.desired_force_n` along the predicted normal).
+        hybrid: the hybrid controller's parameters (001 Table I).
     """
 
     stiffness: tuple[float, ...] = (3500.0, 3500.0, 3500.0, 100.0, 100.0, 100.0)
     damping: tuple[float, ...] = (100.0, 100.0, 100.0, 18.0, 13.0, 15.0)
     null_damping_nm_s_per_rad: float = 2.0
     null_stiffness_nm_per_rad: float = 5.0
+    mode: str = "impedance"
+    hybrid: HybridForceConfig = field(default_factory=HybridForceConfig)
 
 
 @dataclass(frozen=True)

@@ -5,13 +5,14 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from haptics.dynamics import slave_dynamics
+from haptics.dynamics import SlaveDynamics, slave_dynamics
 from haptics.renderer import HapticRenderer, RendererParams, RenderInput, RenderOutput
+from haptics.sensorless import DriveSimulation
 from scene.config import CONTACT_SURFACES
 from scene.contact import ContactRecord
 from scene.materials import get_material
@@ -21,7 +22,7 @@ from scene.world import PhysicsWorld
 if TYPE_CHECKING:
     from teleop.haptic_surface import HapticSurface
 from teleop.config import Config
-from teleop.control import ImpedanceGains, cartesian_impedance
+from teleop.control import ControlOutput, ImpedanceGains, cartesian_impedance
 from teleop.events import (
     AddObstacle,
     Clutch,
@@ -30,6 +31,13 @@ from teleop.events import (
     MoveObject,
     SetFriction,
     SetMaterial,
+)
+from teleop.force_control import (
+    HybridState,
+    check_hybrid,
+    ik_step,
+    joint_position_control,
+    outer_step,
 )
 from teleop.master.device import (
     DeviceState,
@@ -43,6 +51,7 @@ from teleop.master.mapping import FixedMapping, map_step, mapping_init
 from teleop.master.sources import MasterSource, press_slide_path
 
 FADE_S = 0.05  # a hold fades the feedback to zero within this time
+CONTROLLER_MODES = ("impedance", "hybrid_force")
 
 STAGE_NAMES: tuple[str, ...] = (
     "read_master",
@@ -54,6 +63,10 @@ STAGE_NAMES: tuple[str, ...] = (
     "render",
     "publish",
 )
+
+
+_ZERO3 = np.zeros(3)
+_ZERO3.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -87,10 +100,11 @@ class StepSnapshot:
     rejected_targets: int
     torque_saturations: int
     events: tuple[Event, ...] = ()
-
-
-_ZERO3 = np.zeros(3)
-_ZERO3.flags.writeable = False
+    # With haptics.sensorless: the estimated external force on the tool (001 eq 1-8); with the
+    # hybrid force controller: its predicted normal (into the surface) and amendment e.
+    estimated_force_world_n: np.ndarray = field(default_factory=lambda: _ZERO3)
+    predicted_normal: np.ndarray = field(default_factory=lambda: _ZERO3)
+    amendment_m: float = 0.0
 
 
 def _raw_array(raw: object) -> np.ndarray:
@@ -130,6 +144,30 @@ class Session:
         teleop = config.teleop
         # Everything that can refuse the configuration runs before the pybullet client exists.
         self._gains = ImpedanceGains.from_config(teleop.controller)
+        self._hybrid: HybridState | None = None
+        if teleop.controller.mode not in CONTROLLER_MODES:
+            raise ValueError(
+                f"teleop.controller: mode={teleop.controller.mode!r}; use one of "
+                f"{', '.join(CONTROLLER_MODES)}"
+            )
+        sensorless = config.haptics.sensorless
+        if teleop.controller.mode == "hybrid_force":
+            hybrid = teleop.controller.hybrid
+            check_hybrid(hybrid, self.dt_s)
+            if hybrid.force_source == "estimated" and not sensorless.enabled:
+                raise ValueError(
+                    "teleop.controller.hybrid: force_source='estimated' needs "
+                    "haptics.sensorless.enabled = true (or force_source = 'sensor')"
+                )
+            self._hybrid = HybridState(q_d=self.robot.home_q_rad.copy())
+            self._period_ticks = round(hybrid.period_s / self.dt_s)
+            self._ik_data = self.robot.model.createData()
+        self.drive = (
+            DriveSimulation(sensorless, self.robot.tau_max_nm, self.dt_s)
+            if sensorless.enabled
+            else None
+        )
+        self._estimated = _ZERO3
         (_, self._filter_step), self._filter = motion_filter(teleop.filter, self.dt_s)
         self.source = source or press_slide_path(teleop.script, config.scene.clearance_m)
         self._data = self.robot.model.createData()
@@ -171,6 +209,7 @@ class Session:
         except Exception:
             self.world.close()
             raise
+        self._sensed: ContactRecord | None = None
         self._pending: deque[Event] = deque()
         self._applied: tuple[Event, ...] = ()  # applied by apply_events, reported by step
         self._clutch = False
@@ -298,10 +337,16 @@ class Session:
         # 4. slave controller -> joint torques (the dynamics terms are shared with the renderer)
         q, qd = self.world.joint_state()
         dyn = slave_dynamics(self.robot, self._data, q, qd)
-        control = cartesian_impedance(
-            self.robot, dyn, target, self.mapping.R_world_tool, self._gains, dt
+        if self._hybrid is None:
+            control = cartesian_impedance(
+                self.robot, dyn, target, self.mapping.R_world_tool, self._gains, dt
+            )
+        else:
+            control = self._hybrid_control(dyn, target)
+        tau_link = (
+            control.tau_nm if self.drive is None else self.drive.link_torque(control.tau_nm, dyn)
         )
-        self.world.apply_torques(control.tau_nm)
+        self.world.apply_torques(tau_link)
         t4 = clock()
         # 5. physics step
         self.world.step()
@@ -309,6 +354,10 @@ class Session:
         # 6. contact (pybullet's: points, normal, penetration, forces), or the tool proxy on a
         #    surface index with pybullet's forces as the slave's sensing
         contact = self.world.contact()
+        self._sensed = contact
+        if self.drive is not None:
+            # The tick's currents and its end velocity: the sensorless estimate (001).
+            self._estimated = self.drive.estimate(self.world.joint_state()[1]).force_world_n
         if self.surface is not None:
             # The tool's centre after the step, to first order (the step moved it by v dt).
             goal = dyn.p_world_tool + dt * dyn.v_world_tool[:3]
@@ -351,12 +400,41 @@ class Session:
             rejected_targets=master.rejected_targets,
             torque_saturations=self.torque_saturations,
             events=events,
+            estimated_force_world_n=_frozen(np.array(self._estimated, dtype=float)),
+            predicted_normal=_ZERO3 if self._hybrid is None else _frozen(self._hybrid.s_n.copy()),
+            amendment_m=0.0 if self._hybrid is None else self._hybrid.e_m,
         )
         self.step_index += 1
         t8 = clock()
         stage[0], stage[1], stage[2], stage[3] = t1 - t0, t2 - t1, t3 - t2, t4 - t3
         stage[4], stage[5], stage[6], stage[7] = t5 - t4, t6 - t5, t7 - t6, t8 - t7
         return snapshot
+
+    def _hybrid_control(self, dyn: SlaveDynamics, reference_m: np.ndarray) -> ControlOutput:
+        """001's controller: the outer loop every period, the joint position loop every tick.
+
+        The force it controls is the sensorless estimate, or the simulation's contact force
+        (`force_source = "sensor"`), both from the previous tick, as a real controller has them.
+        """
+        h = self._hybrid
+        assert h is not None
+        cfg = self.config.teleop.controller.hybrid
+        if h.tick % self._period_ticks == 0:
+            sensed = self._sensed.force_world_n if self._sensed is not None else _ZERO3
+            on_robot = self._estimated if cfg.force_source == "estimated" else sensed
+            h = outer_step(h, cfg, reference_m, dyn, -np.asarray(on_robot))
+            q_d = ik_step(
+                self.robot,
+                self._ik_data,
+                h.q_d if h.q_d is not None else dyn.q,
+                h.x_d_m,
+                h.R_d,
+                cfg.ik_damping,
+            )
+            h = replace(h, q_d=q_d)
+        self._hybrid = replace(h, tick=h.tick + 1)
+        assert h.q_d is not None
+        return joint_position_control(self.robot, dyn, h.q_d, cfg)
 
     def close(self) -> None:
         """Releases the physics world."""

@@ -1,0 +1,300 @@
+"""Sensorless external-force estimation from motor current (001 eq 1-4 and 8).
+
+The simulated drive: each joint's motor drives the link through a reducer of ratio N; the output
+torque tau_s is what the controller commands, joint friction (001 eq 4, the simulation's truth)
+is taken off it before it reaches the link, and the motor current is what it takes to give tau_s
+and accelerate the rotor (eq 2): I = (tau_s / N + J_m N qdd) / K_t, plus sensor noise.
+
+The estimator inverts it with its own, identified parameters:
+tau_ext = tau_d + tau_f - tau_s (eq 1), tau_s = N (K_t I - J_m N qdd) (eq 2),
+tau_d = M qdd + C qd + g (eq 3), tau_f from the identified eq 4, and F_ext = (J^T)^# tau_ext
+(eq 8) with the dynamically consistent inverse Lambda J M^-1 (the redundant Panda).
+
+001 puts a first-order filter on qdd. qdd enters twice, through the link inertia (eq 3) and
+through the rotor's (eq 2), and the current carries the true rotor term: filtering qdd alone
+leaves J_m N^2 (qdd - qdd_f) in the estimate, 5.7 N m on the Panda's wrist in simulation (its
+reflected rotor inertia is 20 times its link's). So the same first-order filter is applied to
+tau_ext as a whole, i.e. to every input of this linear expression at once: qdd is filtered
+where it enters, and so is the current it must cancel against. Pure functions over explicit
+state.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from haptics.config import SensorlessConfig
+from haptics.dynamics import SlaveDynamics
+
+
+@dataclass(frozen=True)
+class FrictionParams:
+    """001 eq 4 for one set of joints (each field is (nq,) or a scalar for all joints).
+
+    tau_f = [alpha_c + (alpha_cl + alpha_sl exp(-|qd / beta_l|)) |tau_l|] sgn(qd)
+            + alpha_v (1 - exp(-|qd / beta_v|)) sgn(qd)
+
+    Attributes:
+        alpha_c_nm: constant (Coulomb) friction.
+        alpha_cl, alpha_sl: load-dependent friction per N m of load torque (dimensionless).
+        beta_l_rad_s: velocity scale of the load-dependent (Stribeck-like) term.
+        alpha_v_nm, beta_v_rad_s: the velocity-dependent term and its scale.
+    """
+
+    alpha_c_nm: np.ndarray
+    alpha_cl: np.ndarray
+    alpha_sl: np.ndarray
+    beta_l_rad_s: np.ndarray
+    alpha_v_nm: np.ndarray
+    beta_v_rad_s: np.ndarray
+
+    def scaled(self, factors: dict[str, float]) -> FrictionParams:
+        """These parameters with some multiplied (an identified model's error)."""
+        return replace(self, **{k: getattr(self, k) * f for k, f in factors.items()})
+
+
+def joint_friction_nm(
+    qd_rad_s: np.ndarray, tau_load_nm: np.ndarray, p: FrictionParams, sign_eps_rad_s: float = 0.0
+) -> np.ndarray:
+    """001 eq 4: joint friction torque (nq,) opposing qd.
+
+    Args:
+        qd_rad_s: (nq,) joint velocities.
+        tau_load_nm: (nq,) the load torque (001: the joint's gravity torque).
+        p: the friction parameters.
+        sign_eps_rad_s: 0 for eq 4's sgn(qd); > 0 replaces it with tanh(qd / eps), which the
+            simulated truth needs (a discontinuous friction torque chatters at rest).
+    """
+    a = np.abs(qd_rad_s)
+    sign = np.tanh(qd_rad_s / sign_eps_rad_s) if sign_eps_rad_s > 0 else np.sign(qd_rad_s)
+    coulomb = p.alpha_c_nm + (p.alpha_cl + p.alpha_sl * np.exp(-a / p.beta_l_rad_s)) * np.abs(
+        tau_load_nm
+    )
+    viscous = p.alpha_v_nm * (1.0 - np.exp(-a / p.beta_v_rad_s))
+    return (coulomb + viscous) * sign
+
+
+@dataclass(frozen=True)
+class DriveParams:
+    """The joint drives (001 eq 2), each field (nq,).
+
+    Attributes:
+        torque_constant_nm_per_a: K_t, motor side.
+        gear_ratio: N (motor turns per joint turn).
+        rotor_inertia_kg_m2: J_m, motor side.
+    """
+
+    torque_constant_nm_per_a: np.ndarray
+    gear_ratio: np.ndarray
+    rotor_inertia_kg_m2: np.ndarray
+
+
+def motor_current_a(tau_s_nm: np.ndarray, qdd_rad_s2: np.ndarray, d: DriveParams) -> np.ndarray:
+    """001 eq 2 solved for I: the current that gives output torque tau_s at joint accel qdd.
+
+    With theta = N q (motor angle), tau_s = N (K_t I - J_m theta_dd) gives
+    I = (tau_s / N + J_m N qdd) / K_t.
+    """
+    n = d.gear_ratio
+    return (tau_s_nm / n + d.rotor_inertia_kg_m2 * n * qdd_rad_s2) / d.torque_constant_nm_per_a
+
+
+def output_torque_nm(current_a: np.ndarray, qdd_rad_s2: np.ndarray, d: DriveParams) -> np.ndarray:
+    """001 eq 2: tau_s = N (K_t I - J_m N qdd)."""
+    n = d.gear_ratio
+    return n * (d.torque_constant_nm_per_a * current_a - d.rotor_inertia_kg_m2 * n * qdd_rad_s2)
+
+
+def _zeros() -> np.ndarray:
+    return np.zeros(0)
+
+
+@dataclass(frozen=True)
+class EstimatorState:
+    """The estimator between ticks: the previous velocity and the filtered external torque."""
+
+    qd_prev: np.ndarray = field(default_factory=_zeros)
+    tau_ext_filtered: np.ndarray = field(default_factory=_zeros)
+
+
+@dataclass(frozen=True)
+class ForceEstimate:
+    """One tick's estimate.
+
+    Attributes:
+        tau_ext_nm: (nq,) estimated external joint torque (001 eq 1).
+        force_world_n: (3,) estimated external force on the tool (eq 8's linear part).
+        wrench_world: (6,) the whole (J^T)^# tau_ext.
+    """
+
+    tau_ext_nm: np.ndarray
+    force_world_n: np.ndarray
+    wrench_world: np.ndarray
+
+
+def lowpass_alpha(cutoff_hz: float, dt_s: float) -> float:
+    """The smoothing factor of a first-order low-pass y += alpha (x - y) at this cut-off."""
+    rc = 1.0 / (2.0 * math.pi * cutoff_hz)
+    return dt_s / (rc + dt_s)
+
+
+def estimate_external_force(
+    state: EstimatorState,
+    dyn: SlaveDynamics,
+    current_a: np.ndarray,
+    qd_next_rad_s: np.ndarray,
+    drive: DriveParams,
+    friction: FrictionParams,
+    dt_s: float,
+    alpha: float,
+    sign_eps_rad_s: float = 0.0,
+) -> tuple[EstimatorState, ForceEstimate]:
+    """001 eq 1-4 and 8 for the tick that started at `dyn`.
+
+    Args:
+        state: the previous tick's estimator state.
+        dyn: the slave's terms at the tick's start (q, qd, M, C qd + g, J, (J^T)^#).
+        current_a: (nq,) the measured motor currents during the tick.
+        qd_next_rad_s: (nq,) the measured velocity at the tick's end (its qdd is the difference).
+        drive: the identified drive parameters.
+        friction: the identified friction model.
+        dt_s: the tick.
+        alpha: the first-order low-pass factor (`lowpass_alpha`); 1 = no filter.
+        sign_eps_rad_s: the friction model's smoothed sgn (see `joint_friction_nm`): with a
+            hard sgn a joint creeping at 1e-4 rad/s is charged its full Coulomb friction, which
+            came out as a standing 12 N error at the Panda's tool.
+
+    Returns:
+        (new state, estimate).
+    """
+    qdd = (qd_next_rad_s - dyn.qd) / dt_s
+    M = np.triu(dyn.M_upper) + np.triu(dyn.M_upper, 1).T
+    tau_d = M @ qdd + dyn.nle  # eq 3
+    tau_f = joint_friction_nm(dyn.qd, dyn.gravity, friction, sign_eps_rad_s)  # eq 4, identified
+    tau_s = output_torque_nm(current_a, qdd, drive)  # eq 2
+    raw = tau_d + tau_f - tau_s  # eq 1
+    previous = state.tau_ext_filtered
+    tau_ext = raw if previous.size == 0 else previous + alpha * (raw - previous)
+    wrench = dyn.JbarT @ tau_ext  # eq 8
+    return EstimatorState(qd_next_rad_s.copy(), tau_ext), ForceEstimate(tau_ext, wrench[:3], wrench)
+
+
+def drive_models(
+    config: SensorlessConfig, tau_max_nm: np.ndarray
+) -> tuple[DriveParams, FrictionParams, DriveParams, FrictionParams]:
+    """(true drive, true friction, identified drive, identified friction) for a robot whose
+    joints have these torque limits (friction scales with the limit; 87 N m is 1)."""
+    nq = tau_max_nm.shape[0]
+    ones = np.ones(nq)
+    scale = np.asarray(tau_max_nm, dtype=float) / 87.0
+    drive = DriveParams(
+        config.torque_constant_nm_per_a * ones,
+        config.gear_ratio * ones,
+        config.rotor_inertia_kg_m2 * ones,
+    )
+    friction = FrictionParams(
+        config.alpha_c_nm * scale,
+        config.alpha_cl * ones,
+        config.alpha_sl * ones,
+        config.beta_l_rad_s * ones,
+        config.alpha_v_nm * scale,
+        config.beta_v_rad_s * ones,
+    )
+    e = config.friction_error
+    identified_friction = friction.scaled(
+        {"alpha_c_nm": 1 + e, "alpha_v_nm": 1 + e, "alpha_cl": 1 - e, "alpha_sl": 1 - e}
+    )
+    identified_drive = replace(
+        drive, torque_constant_nm_per_a=drive.torque_constant_nm_per_a * (1 + config.drive_error)
+    )
+    return drive, friction, identified_drive, identified_friction
+
+
+def check_sensorless(config: SensorlessConfig) -> None:
+    """Names the first unusable setting."""
+    for name in (
+        "gear_ratio",
+        "torque_constant_nm_per_a",
+        "beta_l_rad_s",
+        "beta_v_rad_s",
+        "qdd_cutoff_hz",
+        "sign_eps_rad_s",
+    ):
+        value = getattr(config, name)
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"haptics.sensorless: {name} must be > 0, got {value}")
+    for name in (
+        "rotor_inertia_kg_m2",
+        "alpha_c_nm",
+        "alpha_cl",
+        "alpha_sl",
+        "alpha_v_nm",
+        "current_noise_a",
+        "velocity_noise_rad_s",
+    ):
+        value = getattr(config, name)
+        if not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"haptics.sensorless: {name} must be >= 0, got {value}")
+    if not -1.0 < config.friction_error < 1.0 or not -1.0 < config.drive_error < 1.0:
+        raise ValueError("haptics.sensorless: friction_error and drive_error must be in (-1, 1)")
+
+
+class DriveSimulation:
+    """The session's simulated drives and its estimator (holds the noise generator and state).
+
+    Args:
+        config: the sensorless section.
+        tau_max_nm: (nq,) the robot's torque limits.
+        dt_s: the tick.
+    """
+
+    def __init__(self, config: SensorlessConfig, tau_max_nm: np.ndarray, dt_s: float) -> None:
+        check_sensorless(config)
+        self.config, self.dt_s = config, dt_s
+        self.drive, self.friction, self.id_drive, self.id_friction = drive_models(
+            config, tau_max_nm
+        )
+        self.alpha = lowpass_alpha(config.qdd_cutoff_hz, dt_s)
+        self.rng = np.random.default_rng(config.seed)
+        self.state = EstimatorState()
+        self._tau_s = np.zeros(tau_max_nm.shape[0])
+        self._dyn: SlaveDynamics | None = None
+        self.friction_nm = np.zeros(tau_max_nm.shape[0])
+
+    def link_torque(self, tau_s_nm: np.ndarray, dyn: SlaveDynamics) -> np.ndarray:
+        """What reaches the links of the commanded output torque: less the true friction."""
+        self._tau_s, self._dyn = tau_s_nm, dyn
+        self.friction_nm = joint_friction_nm(
+            dyn.qd, dyn.gravity, self.friction, self.config.sign_eps_rad_s
+        )
+        return tau_s_nm - self.friction_nm
+
+    def estimate(self, qd_next_rad_s: np.ndarray) -> ForceEstimate:
+        """Measures the tick's currents and velocity (with noise) and estimates the force."""
+        dyn = self._dyn
+        assert dyn is not None, "link_torque runs first in a tick"
+        c, dt = self.config, self.dt_s
+        qdd_true = (qd_next_rad_s - dyn.qd) / dt
+        current = motor_current_a(self._tau_s, qdd_true, self.drive)
+        current = current + c.current_noise_a * self.rng.standard_normal(current.shape)
+        qd_meas = qd_next_rad_s + c.velocity_noise_rad_s * self.rng.standard_normal(
+            qd_next_rad_s.shape
+        )
+        # The tick's start velocity is last tick's measurement (the same noise), as on a robot.
+        start = self.state.qd_prev if self.state.qd_prev.size else dyn.qd
+        measured = replace(dyn, qd=start)
+        self.state, estimate = estimate_external_force(
+            self.state,
+            measured,
+            current,
+            qd_meas,
+            self.id_drive,
+            self.id_friction,
+            dt,
+            self.alpha,
+            c.sign_eps_rad_s,
+        )
+        return estimate
