@@ -124,9 +124,13 @@ class SceneConfig:
     block_material: str = "wood"
     material_set: str = "realistic"
     # "block": one block of `block_material`; "slabs": a row of slabs of `slab_materials` along
-    # +y in the block's footprint (seed 000's order: wood, silica gel, foam, sponge).
+    # +y in the block's footprint (seed 000's order: wood, silica gel, foam, sponge); "incline"
+    # and "curved": seed 001's surfaces (see scene.world.preset_boxes).
     preset: str = "block"
     slab_materials: tuple[str, ...] = ("wood", "silica_gel", "foam", "sponge")
+    # Seed 001's unknown surfaces ("incline", "curved" presets): the tilt and the radius.
+    incline_deg: float = 10.0
+    curved_radius_m: float = 0.25
     tool_friction: float = 1.0
     # A soft block is simulated with a linear contact spring: Hertz linearised at this depth.
     soft_contact_depth_m: float = 0.005

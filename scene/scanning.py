@@ -60,7 +60,8 @@ def surface_from_reconstruction(rec: Reconstruction) -> SurfaceIndex:
 def surface_from_world(world: PhysicsWorld) -> SurfaceIndex:
     """The haptic index of the world's true boxes (table, block or slabs, obstacles)."""
     v, t, labels, names = box_mesh(
-        (obj.name, obj.center_m, obj.half_extents_m) for obj in world.objects.values()
+        (obj.name, obj.center_m, obj.half_extents_m, obj.shape, obj.orientation_xyzw)
+        for obj in world.objects.values()
     )
     return SurfaceIndex(v, t, labels, names, "primitives")
 

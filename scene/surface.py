@@ -98,20 +98,33 @@ class SurfaceIndex:
 
 
 def box_mesh(
-    boxes: Iterable[tuple[str, Sequence[float], Sequence[float]]],
+    boxes: Iterable[tuple],
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[str, ...]]:
-    """Triangle meshes of axis-aligned boxes (name, centre, half extents), faces wound outward.
+    """Triangle meshes of boxes and cylinders, faces wound outward.
+
+    Args:
+        boxes: (name, centre, half extents) for axis-aligned boxes, or (name, centre, half
+            extents, shape, orientation xyzw) as `scene.world.SceneObject` holds them (a
+            cylinder's half extents are (r, r, length / 2), its axis along its own z).
 
     Returns:
         (vertices (V, 3), triangles (T, 3), triangle labels (T,), label names).
     """
     vertices, triangles, labels, names = [], [], [], []
     offset = 0
-    for i, (name, center, half) in enumerate(boxes):
-        extents = 2.0 * np.asarray(half, dtype=float)
-        box = trimesh.creation.box(extents=extents)
-        v = np.asarray(box.vertices) + np.asarray(center, dtype=float)
-        f = np.asarray(box.faces)
+    for i, item in enumerate(boxes):
+        name, center, half = item[:3]
+        shape = item[3] if len(item) > 3 else "box"
+        xyzw = item[4] if len(item) > 4 else (0.0, 0.0, 0.0, 1.0)
+        half = np.asarray(half, dtype=float)
+        if shape == "cylinder":
+            mesh = trimesh.creation.cylinder(radius=half[0], height=2.0 * half[2], sections=96)
+        else:
+            mesh = trimesh.creation.box(extents=2.0 * half)
+        x, y, z, w = xyzw
+        R = trimesh.transformations.quaternion_matrix((w, x, y, z))[:3, :3]
+        v = np.asarray(mesh.vertices) @ R.T + np.asarray(center, dtype=float)
+        f = np.asarray(mesh.faces)
         vertices.append(v)
         triangles.append(f + offset)
         labels.append(np.full(f.shape[0], i))

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 import pybullet as p
@@ -21,23 +22,43 @@ from scene.contact import ContactRecord, contact_from_points
 from scene.materials import Material, get_material, linearised_hertz_stiffness_n_per_m
 from scene.robots import RobotModel, tool_pose
 
-PRESETS = ("block", "slabs")
+PRESETS = ("block", "slabs", "incline", "curved")
+SHAPES = ("box", "cylinder")
+IDENTITY_XYZW = (0.0, 0.0, 0.0, 1.0)
 
 
 @dataclass(frozen=True)
 class SceneObject:
-    """A box in the world: its pybullet body, material and placement (world frame)."""
+    """A static object in the world: its pybullet body, material and placement (world frame).
+
+    A box's `half_extents_m` are along its own axes; a cylinder's are (r, r, length / 2), its
+    axis along its own z. `orientation_xyzw` turns the object's axes into the world's.
+    """
 
     name: str
     body: int
     material: Material
     center_m: tuple[float, float, float]
     half_extents_m: tuple[float, float, float]
+    shape: str = "box"
+    orientation_xyzw: tuple[float, float, float, float] = IDENTITY_XYZW
 
     @property
     def top_z_m(self) -> float:
-        """Height of the top face."""
+        """Height of the top face (of an axis-aligned box)."""
         return self.center_m[2] + self.half_extents_m[2]
+
+
+class ObjectSpec(NamedTuple):
+    """A preset's object before it is built: name, centre, half extents, material name, shape
+    and orientation (see `SceneObject`)."""
+
+    name: str
+    center_m: tuple[float, float, float]
+    half_extents_m: tuple[float, float, float]
+    material: str
+    shape: str = "box"
+    orientation_xyzw: tuple[float, float, float, float] = IDENTITY_XYZW
 
 
 @dataclass(frozen=True)
@@ -85,22 +106,45 @@ def layout_for(robot: RobotModel, scene: SceneConfig) -> WorldLayout:
     )
 
 
-def preset_boxes(
-    layout: WorldLayout, scene: SceneConfig
-) -> list[tuple[str, tuple[float, float, float], tuple[float, float, float], str]]:
-    """The preset's objects on the table: (name, centre, half extents, material name).
+def preset_boxes(layout: WorldLayout, scene: SceneConfig) -> list[ObjectSpec]:
+    """The preset's objects on the table.
 
     "block" is one block; "slabs" fills the block's footprint with a row of slabs along +y in
-    `slab_materials` order (seed 000: wood, silica gel, foam, sponge).
+    `slab_materials` order (seed 000: wood, silica gel, foam, sponge). The two surfaces of seed
+    001 pass through the centre of the block's top face, so the tool meets them where it would
+    meet the block: "incline", the block tilted by `incline_deg` about y (rising along +x), and
+    "curved", a cylinder of `curved_radius_m` lying along y, its crest there.
     """
-    if scene.preset == "block":
-        return [("block", layout.block_center_m, layout.block_half_extents_m, scene.block_material)]
     bx, by, bz = layout.block_half_extents_m
     cx, cy, cz = layout.block_center_m
+    if scene.preset == "block":
+        return [
+            ObjectSpec(
+                "block", layout.block_center_m, layout.block_half_extents_m, scene.block_material
+            )
+        ]
+    if scene.preset == "incline":
+        a = math.radians(scene.incline_deg)
+        top = cz + bz
+        # The top face's centre is the block's; the box's centre sits bz below it, tilted.
+        center = (cx + bz * math.sin(a), cy, top - bz * math.cos(a))
+        q = (0.0, -math.sin(0.5 * a), 0.0, math.cos(0.5 * a))  # about -y: rises along +x
+        return [ObjectSpec("incline", center, (bx, by, bz), scene.block_material, "box", q)]
+    if scene.preset == "curved":
+        r = scene.curved_radius_m
+        s = math.sqrt(0.5)
+        center = (cx, cy, cz + bz - r)
+        return [
+            ObjectSpec(
+                "curved", center, (r, r, by), scene.block_material, "cylinder", (s, 0.0, 0.0, s)
+            )
+        ]  # the cylinder's z along world y
     n = len(scene.slab_materials)
     width = 2.0 * by / n
     return [
-        (f"slab_{i}_{name}", (cx, cy - by + (i + 0.5) * width, cz), (bx, 0.5 * width, bz), name)
+        ObjectSpec(
+            f"slab_{i}_{name}", (cx, cy - by + (i + 0.5) * width, cz), (bx, 0.5 * width, bz), name
+        )
         for i, name in enumerate(scene.slab_materials)
     ]
 
@@ -121,8 +165,8 @@ class PhysicsWorld:
         self.layout = layout_for(robot, scene)
         # Resolve every material before a pybullet client exists: a bad name loses nothing.
         self._boxes = [
-            (name, center, half, get_material(material, scene.material_set))
-            for name, center, half, material in preset_boxes(self.layout, scene)
+            (spec, get_material(spec.material, scene.material_set))
+            for spec in preset_boxes(self.layout, scene)
         ]
         self.objects: dict[str, SceneObject] = {}
         self.client = p.connect(p.DIRECT)
@@ -149,8 +193,15 @@ class PhysicsWorld:
         lay = self.layout
         wood = get_material("wood", scene.material_set)
         self.add_box("table", lay.table_center_m, lay.table_half_extents_m, wood)
-        for name, center, half, material in self._boxes:
-            self.add_box(name, center, half, material)
+        for spec, material in self._boxes:
+            self.add_box(
+                spec.name,
+                spec.center_m,
+                spec.half_extents_m,
+                material,
+                spec.shape,
+                spec.orientation_xyzw,
+            )
         self.robot_body = p.loadURDF(
             str(self.robot.urdf_path),
             useFixedBase=True,
@@ -167,13 +218,17 @@ class PhysicsWorld:
         center_m: tuple[float, float, float],
         half_extents_m: tuple[float, float, float],
         material: Material,
+        shape: str = "box",
+        orientation_xyzw: tuple[float, float, float, float] = IDENTITY_XYZW,
     ) -> SceneObject:
-        """Adds a static box (between steps, e.g. an obstacle appearing); returns it."""
+        """Adds a static box or cylinder (between steps, e.g. an obstacle appearing)."""
         if name in self.objects or name in ("ground", self.robot.name):
             raise ValueError(f"scene: an object named {name!r} already exists")
         if len(half_extents_m) != 3 or min(half_extents_m) <= 0:
             raise ValueError(f"scene: box {name!r} needs 3 half extents > 0, got {half_extents_m}")
-        return self._create_box(name, center_m, half_extents_m, material)
+        if shape not in SHAPES:
+            raise ValueError(f"scene: object {name!r} has shape {shape!r}; use one of {SHAPES}")
+        return self._create_box(name, center_m, half_extents_m, material, shape, orientation_xyzw)
 
     def _create_box(
         self,
@@ -181,12 +236,38 @@ class PhysicsWorld:
         center_m: tuple[float, float, float],
         half_extents_m: tuple[float, float, float],
         material: Material,
+        shape: str = "box",
+        orientation_xyzw: tuple[float, float, float, float] = IDENTITY_XYZW,
     ) -> SceneObject:
         c = self.client
-        shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half_extents_m, physicsClientId=c)
-        body = p.createMultiBody(0.0, shape, basePosition=center_m, physicsClientId=c)
+        if shape == "cylinder":
+            collision = p.createCollisionShape(
+                p.GEOM_CYLINDER,
+                radius=half_extents_m[0],
+                height=2.0 * half_extents_m[2],
+                physicsClientId=c,
+            )
+        else:
+            collision = p.createCollisionShape(
+                p.GEOM_BOX, halfExtents=half_extents_m, physicsClientId=c
+            )
+        body = p.createMultiBody(
+            0.0,
+            collision,
+            basePosition=center_m,
+            baseOrientation=orientation_xyzw,
+            physicsClientId=c,
+        )
         self.body_names[body] = name
-        obj = SceneObject(name, body, material, tuple(center_m), tuple(half_extents_m))
+        obj = SceneObject(
+            name,
+            body,
+            material,
+            tuple(center_m),
+            tuple(half_extents_m),
+            shape,
+            tuple(orientation_xyzw),
+        )
         self.objects[name] = obj
         self._apply_material(body, material)
         return obj
@@ -198,7 +279,9 @@ class PhysicsWorld:
         # rebuilt with the new material (static boxes: cheap, between steps).
         p.removeBody(obj.body, physicsClientId=self.client)
         del self.body_names[obj.body]
-        self._create_box(name, obj.center_m, obj.half_extents_m, material)
+        self._create_box(
+            name, obj.center_m, obj.half_extents_m, material, obj.shape, obj.orientation_xyzw
+        )
 
     def move_box(self, name: str, center_m: Sequence[float]) -> None:
         """Moves a static box to a new centre (between steps)."""
@@ -207,7 +290,7 @@ class PhysicsWorld:
         if len(center) != 3 or not all(math.isfinite(c) for c in center):
             raise ValueError(f"scene: move {name!r} needs a finite (x, y, z), got {center_m}")
         p.resetBasePositionAndOrientation(
-            obj.body, center, (0.0, 0.0, 0.0, 1.0), physicsClientId=self.client
+            obj.body, center, obj.orientation_xyzw, physicsClientId=self.client
         )
         self.objects[name] = replace(obj, center_m=center)
 

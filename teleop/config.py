@@ -32,6 +32,9 @@ class HybridForceConfig:
         max_amendment_speed_m_s: ours: |de/dt| is limited (the approach to the surface: without
             it e reaches -F_d/K = -5 cm within 0.1 s and the tool hits the surface at 0.3 m/s).
         joint_bandwidth_hz, joint_damping_ratio: ours: the inner joint position loop.
+        joint_min_inertia_kg_m2: ours: the loop's gains use M + this on the diagonal, so the
+            light wrist is not left soft (with M alone the contact's torque about the wrist tilted
+            the tool 26 deg off the normal).
         ik_damping: ours: damped least squares in the inverse kinematics.
         force_source: "estimated" (the sensorless estimate; needs haptics.sensorless.enabled) or
             "sensor" (the simulation's contact force, as an F/T sensor would give it).
@@ -55,6 +58,7 @@ class HybridForceConfig:
     max_amendment_speed_m_s: float = 0.02
     joint_bandwidth_hz: float = 15.0
     joint_damping_ratio: float = 1.0
+    joint_min_inertia_kg_m2: float = 0.0
     ik_damping: float = 1e-3
     force_source: str = "estimated"
     adjust_orientation: bool = True

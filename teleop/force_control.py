@@ -140,7 +140,11 @@ def profile_slopes(points_m: np.ndarray, min_spread_m2: float = 1e-10) -> tuple[
 
 
 def predict_normal(
-    force_on_surface_n: np.ndarray, motion_m: np.ndarray, previous: np.ndarray, min_force_n: float
+    force_on_surface_n: np.ndarray,
+    motion_m: np.ndarray,
+    previous: np.ndarray,
+    min_force_n: float,
+    min_motion_m: float = 5e-6,
 ) -> np.ndarray:
     """001 eq 34-37: the normal from the force less its part along the motion.
 
@@ -149,13 +153,17 @@ def predict_normal(
         motion_m: (3,) the reference's displacement this period (s_f's direction).
         previous: (3,) the last normal, kept when the force is too small to tell.
         min_force_n: below this normal force the previous normal is kept.
+        min_motion_m: below this displacement the motion's direction is not used.
 
     Returns:
         (3,) s_n, unit, into the surface.
     """
     moved = float(np.linalg.norm(motion_m))
     f = np.asarray(force_on_surface_n, dtype=float)
-    if moved > 1e-12:
+    # Below a few micrometres a period the "motion" is the tool's jitter, its direction random:
+    # taking the force's part along it would corrupt the normal; at rest there is no friction
+    # direction to remove.
+    if moved > min_motion_m:
         s_f = motion_m / moved  # eq 34
         f = f - float(f @ s_f) * s_f  # eq 35-36: the friction part along the motion removed
     norm = float(np.linalg.norm(f))
@@ -199,7 +207,7 @@ class HybridState:
         impedance: eq 22-23's state.
         z_offset_m: z_r(j) - z_r(0), the profile's correction of the reference height.
         last_reference_m: (3,) x_r0 at the last period (for eq 28's increments).
-        last_x_r_m: (3,) x_r at the last period (for s_f).
+        last_x_r_m: (3,) x_r at the last period.
         history_m: (<= history, 3) the tool's positions at the last periods.
         s_n: (3,) the predicted normal (into the surface).
         x_d_m: (3,) the demand position; R_d: (3, 3) the demand orientation.
@@ -227,6 +235,7 @@ def outer_step(
     reference_m: np.ndarray,
     dyn: SlaveDynamics,
     force_on_surface_n: np.ndarray,
+    tool_radius_m: float = 0.0,
 ) -> HybridState:
     """One outer period: profile, normal, impedance amendment and orientation demand.
 
@@ -236,6 +245,7 @@ def outer_step(
         reference_m: (3,) x_r0(j), the tangential reference (its height is the starting one).
         dyn: the slave's terms now (the tool's position and orientation).
         force_on_surface_n: (3,) F_R, the force the tool exerts on the surface now.
+        tool_radius_m: the tool sphere's radius (the lever from its centre to the contact).
 
     Returns:
         The state with the new demands (x_d, R_d).
@@ -248,22 +258,25 @@ def outer_step(
         a_x, a_y = profile_slopes(history)  # eq 29-31
         z_offset += a_x * (ref[0] - last_ref[0]) + a_y * (ref[1] - last_ref[1])  # eq 27-28
     x_r = ref + np.array([0.0, 0.0, z_offset])  # eq 32-33
-    last_x_r = x_r if state.last_x_r_m is None else state.last_x_r_m
-    # s_f is the end effector's own motion over the period (eq 34: "the moving direction of the
-    # end-effector"); the reference's direction misses any sideways slip, whose friction would
-    # then tilt the normal and drive more slip.
-    moved = history[-1] - history[-2] if history.shape[0] >= 2 else x_r - last_x_r
-    measured = predict_normal(force_on_surface_n, moved, state.s_n, config.min_normal_force_n)
+    # s_f is the direction the tool slides on the surface (eq 34: "the moving direction of the
+    # end-effector"): the contact point's velocity, the sphere's centre velocity plus its spin
+    # times the lever to the contact. The reference's direction misses sideways slip, and the
+    # centre's misses the sphere turning in place (the orientation adjustment does that): either
+    # way the friction left in F_n tilts the normal, which turns the tool, which slides it more.
+    v, w = dyn.v_world_tool[:3], dyn.v_world_tool[3:]
+    slip = (v + np.cross(w, tool_radius_m * state.s_n)) * config.period_s
+    measured = predict_normal(force_on_surface_n, slip, state.s_n, config.min_normal_force_n)
     blended = state.s_n + config.normal_smoothing * (measured - state.s_n)
     s_n = blended / float(np.linalg.norm(blended))
     force = float(force_on_surface_n @ s_n)
     impedance, e = impedance_step(state.impedance, force, config)
     x_d = x_r - e * s_n  # eq 24 along the normal (e > 0: out of the surface)
-    R_d = (
-        orientation_step(dyn.R_world_tool, s_n, config.orientation_gain)
-        if config.adjust_orientation
-        else (dyn.R_world_tool if state.R_d is None else state.R_d)
-    )
+    # R_i of eq 41 is the last demand, not the measured orientation: the joint loop holds the
+    # wrist with a small static error under the contact's torque (friction at the sphere), and
+    # a demand built on the measurement ratchets along with that error (26 deg off the normal
+    # in the inclined run) instead of settling on the normal.
+    R_i = dyn.R_world_tool if state.R_d is None else state.R_d
+    R_d = orientation_step(R_i, s_n, config.orientation_gain) if config.adjust_orientation else R_i
     return HybridState(
         state.tick, impedance, z_offset, ref, x_r, history, s_n, x_d, R_d, state.q_d, e, force
     )
@@ -299,7 +312,8 @@ def ik_step(
 def joint_position_control(
     robot: RobotModel, dyn: SlaveDynamics, q_d: np.ndarray, config: HybridForceConfig
 ) -> ControlOutput:
-    """The inner joint position loop: tau = M (w^2 (q_d - q) - 2 zeta w qd) + C qd + g, clamped.
+    """The inner joint position loop: tau = M' (w^2 (q_d - q) - 2 zeta w qd) + C qd + g, clamped,
+    with M' = M + joint_min_inertia I.
 
     `tau_task_nm` is tau - g before the clamp, as the impedance controller reports it (the
     dynamics-based contact model reads it).
@@ -307,6 +321,7 @@ def joint_position_control(
     w = 2.0 * math.pi * config.joint_bandwidth_hz
     acc = w * w * (q_d - dyn.q) - 2.0 * config.joint_damping_ratio * w * dyn.qd
     M = np.triu(dyn.M_upper) + np.triu(dyn.M_upper, 1).T
+    M[np.diag_indices_from(M)] += config.joint_min_inertia_kg_m2
     tau_task = M @ acc + (dyn.nle - dyn.gravity)
     tau = tau_task + dyn.gravity
     limit = robot.tau_max_nm

@@ -422,7 +422,9 @@ class Session:
         if h.tick % self._period_ticks == 0:
             sensed = self._sensed.force_world_n if self._sensed is not None else _ZERO3
             on_robot = self._estimated if cfg.force_source == "estimated" else sensed
-            h = outer_step(h, cfg, reference_m, dyn, -np.asarray(on_robot))
+            h = outer_step(
+                h, cfg, reference_m, dyn, -np.asarray(on_robot), self.robot.tool_radius_m
+            )
             q_d = ik_step(
                 self.robot,
                 self._ik_data,

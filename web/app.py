@@ -180,8 +180,15 @@ class TeleopApp:
             handle.remove()
         self._object_nodes: dict[str, Any] = {}
         self.cloud_version = 0  # a new scene: the next scan is pushed whatever its version
-        for name, center, half, material_name in preset_boxes(layout, config.scene):
-            self._add_object(name, center, half, material_name)
+        for spec in preset_boxes(layout, config.scene):
+            self._add_object(
+                spec.name,
+                spec.center_m,
+                spec.half_extents_m,
+                spec.material,
+                spec.shape,
+                spec.orientation_xyzw,
+            )
         self.target = scene.add_transform_controls(
             "/target",
             scale=0.12,
@@ -361,7 +368,7 @@ class TeleopApp:
     def _object_names(self, config: Config) -> tuple[str, ...]:
         """The preset's object names (for the material and friction panels)."""
         layout = layout_for(self.robot, config.scene)
-        return tuple(name for name, *_ in preset_boxes(layout, config.scene))
+        return tuple(spec.name for spec in preset_boxes(layout, config.scene))
 
     # -- callbacks: record intent only ------------------------------------------------------
 
