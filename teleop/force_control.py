@@ -153,19 +153,20 @@ def predict_normal(
         motion_m: (3,) the reference's displacement this period (s_f's direction).
         previous: (3,) the last normal, kept when the force is too small to tell.
         min_force_n: below this normal force the previous normal is kept.
-        min_motion_m: below this displacement the motion's direction is not used.
+        min_motion_m: below this slip the previous normal is kept (no sliding, no direction).
 
     Returns:
         (3,) s_n, unit, into the surface.
     """
     moved = float(np.linalg.norm(motion_m))
     f = np.asarray(force_on_surface_n, dtype=float)
-    # Below a few micrometres a period the "motion" is the tool's jitter, its direction random:
-    # taking the force's part along it would corrupt the normal; at rest there is no friction
-    # direction to remove.
-    if moved > min_motion_m:
-        s_f = motion_m / moved  # eq 34
-        f = f - float(f @ s_f) * s_f  # eq 35-36: the friction part along the motion removed
+    # Below a few micrometres a period the tool is not sliding: static friction can point
+    # anywhere in its cone (after a reversal it still holds the last slide's), so the force says
+    # nothing about the normal, and the last one is kept.
+    if moved <= min_motion_m:
+        return previous
+    s_f = motion_m / moved  # eq 34
+    f = f - float(f @ s_f) * s_f  # eq 35-36: the friction part along the motion removed
     norm = float(np.linalg.norm(f))
     if norm < min_force_n:
         return previous

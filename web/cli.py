@@ -11,7 +11,7 @@ from typing import Any
 from scene.errors import RobotFileError, UnknownRobotError
 from scene.robots import ROBOT_NAMES, robot_spec
 
-EXPERIMENTS = ("impact",)
+EXPERIMENTS = ("impact", "seed001-inclined", "seed001-curved")
 
 # Bad input of every kind (names, numbers, files) reaches the user as one line, never a trace.
 _EXPECTED_ERRORS = (UnknownRobotError, RobotFileError, ValueError, OSError)
@@ -107,6 +107,14 @@ def _parser() -> argparse.ArgumentParser:
         "--out",
         default="out/experiments",
         help="folder for the table and plots (default out/experiments; created if missing)",
+    )
+    experiment.add_argument(
+        "--length",
+        type=float,
+        default=0.06,
+        metavar="M",
+        help="seed001: how far the reference runs along +x before it returns (default 0.06 m "
+        "at 001's 5 mm/s: 27 s simulated)",
     )
     experiment.add_argument(
         "--speeds",
@@ -207,6 +215,15 @@ def _experiment(args: argparse.Namespace) -> dict[str, Any]:
     if args.name not in EXPERIMENTS:
         raise ValueError(f"unknown experiment {args.name!r}; available: {', '.join(EXPERIMENTS)}")
     robot_spec(args.robot)
+    if args.name.startswith("seed001-"):
+        from teleop.experiments.seed001 import Seed001Case, run_seed001
+
+        case = Seed001Case(args.name.split("-", 1)[1], args.length, robot=args.robot)
+        bar, progress = _progress_bar(f"experiment {args.name}", "tick")
+        try:
+            return run_seed001(case, Path(args.out) / args.name, progress)
+        finally:
+            bar.close()
     bar, progress = _progress_bar(f"experiment {args.name}", "case")
     try:
         speeds = tuple(args.speeds) if args.speeds else SPEEDS_M_S
@@ -216,6 +233,8 @@ def _experiment(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _experiment_table(result: dict[str, Any]) -> str:
+    if "force_estimation_rmse_n" in result:
+        return _seed001_table(result)
     rows = [
         f"experiment impact: {result['robot']}, force scale {result['force_scale']}",
         f"{'speed':>6} {'ramp':>5} {'lowp':>5} {'pass':>5} {'peak N':>8} {'settle s':>9} "
@@ -231,6 +250,23 @@ def _experiment_table(result: dict[str, Any]) -> str:
     files = result.get("files", {})
     rows += [f"wrote {path}" for path in files.values()]
     return "\n".join(rows)
+
+
+def _seed001_table(r: dict[str, Any]) -> str:
+    paper = r["paper"]
+    lines = [
+        f"experiment {r['experiment']}: {r['robot']}, {r['duration_s']:.0f} s simulated, "
+        f"F_d {r['desired_force_n']:g} N",
+        f"  {'':<28}{'ours':>9}{'paper':>9}",
+        f"  {'force estimation RMSE (N)':<28}{r['force_estimation_rmse_n']:9.3f}"
+        f"{paper['force_estimation_rmse_n']:9.3f}",
+        f"  {'force control RMSE (N)':<28}{r['force_control_rmse_n']:9.3f}"
+        f"{paper['force_control_rmse_n']:9.3f}",
+        f"  true force against F_d: RMSE {r['force_control_rmse_true_n']:.3f} N; normal error "
+        f"median {r['normal_error_deg']['median']:.2f} deg, p95 {r['normal_error_deg']['p95']:.2f}",
+    ]
+    lines += [f"  wrote {path}" for path in r.get("files", {}).values()]
+    return "\n".join(lines)
 
 
 def _run_table(r: dict[str, Any]) -> str:
