@@ -38,7 +38,7 @@ from teleop.master.sources import SampleStream
 from teleop.recording import Recorder
 from teleop.runtime import DeadlineGrid, MonotonicClock, request_realtime_priority
 from teleop.scan_worker import ScanWorker, load_reconstruction, save_reconstruction, scan_request
-from teleop.session import Session, StepSnapshot
+from teleop.session import CONTROLLER_MODES, Session, StepSnapshot
 
 MAX_JOINTS = 7
 MODELS = ("", *NORMAL_MODELS)  # index in the snapshot; "" = touching nothing
@@ -89,6 +89,9 @@ _FIELDS: tuple[tuple[str, int], ...] = (
     ("swap_ms", 1),
     ("tick_max_us", 1),
     ("scan_work_max_ms", 1),
+    ("estimated_force_n", 3),
+    ("predicted_normal", 3),
+    ("controller_mode", 1),
 )
 LAYOUT: dict[str, tuple[int, int]] = {}
 _offset = 0
@@ -218,6 +221,8 @@ def _snapshot_values(s: StepSnapshot, robot_index: int) -> dict[str, Any]:
         "held": float(s.held),
         "clutched": float(s.clutched),
         "model": MODELS.index(s.render.model),
+        "estimated_force_n": s.estimated_force_world_n,
+        "predicted_normal": s.predicted_normal,
     }
 
 
@@ -508,6 +513,7 @@ class _EngineLoop:
         values["recording"] = 0.0 if self.recorder is None else 1.0
         surface = session.surface
         values["surface_mode"] = CONTACT_SURFACES.index(self.config.scene.contact_surface)
+        values["controller_mode"] = CONTROLLER_MODES.index(self.config.teleop.controller.mode)
         values["surface_version"] = 0 if surface is None else surface.version
         values["scan_version"] = self.scan_version
         values["scan_in_flight"] = float(self.scan_in_flight is not None)

@@ -97,3 +97,18 @@ def test_add_obstacle_rescans_and_the_page_shows_the_new_cloud(app, page) -> Non
     version = app.cloud_version
     page.get_by_role("button", name="Scan").click()
     wait_until(lambda: app.cloud_version > version, 60, "the rescan from the Scan button")
+
+
+def test_the_assist_switch_turns_on_the_hybrid_controller(app, page) -> None:
+    """The Normal-force assist checkbox rebuilds the engine's session with 001's controller."""
+    from teleop.engine import field
+
+    page.get_by_role("checkbox", name="Assist").click()
+    wait_until(
+        lambda: field(app.engine.snapshot(), "controller_mode")[0] == 1.0,
+        60,
+        "the hybrid controller in the engine",
+    )
+    page.wait_for_timeout(1000)
+    assert "normal-force assist" in app.status.content
+    page.screenshot(path=str(ARTIFACTS / "assist.png"))

@@ -199,3 +199,30 @@ def test_a_scan_that_sees_nothing_is_reported_and_the_engine_goes_on() -> None:
         # The old configuration is rebuilt (a fresh session: step 0) and ticks.
         snap = _wait_value(engine, "step", lambda step: step > 500, 10)
         assert field(snap, "surface_mode")[0] == 0  # still the simulation
+
+
+def test_the_normal_force_assist_holds_the_force_in_the_engine() -> None:
+    """The page's assist switch, as the engine gets it: a "set" that turns on the sensorless
+    drives and the hybrid controller; the operator's target only slides along x."""
+    with Engine(Config(), EngineConfig(realtime_priority=False, scan_worker=False)) as engine:
+        engine.send(
+            "set",
+            {
+                "teleop.controller.mode": "hybrid_force",
+                "haptics.sensorless.enabled": True,
+                "teleop.controller.hybrid.desired_force_n": 20.0,
+            },
+        )
+        _wait_value(engine, "controller_mode", lambda v: v == 1.0, 30)
+        forces = []
+        for k in range(120):  # 6 s at 20 Hz: onto the surface, then 1 cm along +x
+            x = 0.0 if k < 60 else 0.01 * (k - 60) / 60
+            engine.send("target", [x, 0.0, -0.05])
+            time.sleep(0.05)
+            snap = engine.snapshot()
+            if k >= 80:
+                forces.append(np.linalg.norm(field(snap, "contact_force_n")))
+        estimated = np.linalg.norm(field(engine.snapshot(), "estimated_force_n"))
+        assert engine.poll_error() is None
+    assert abs(float(np.median(forces)) - 20.0) < 4.0, np.median(forces)
+    assert abs(estimated - 20.0) < 6.0

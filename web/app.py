@@ -210,6 +210,14 @@ class TeleopApp:
         self.offset_line = scene.add_line_segments(
             "/handle_offset", np.zeros((1, 2, 3)), (60, 140, 255), thickness=0.002
         )
+        self.normal_arrow = scene.add_arrows(
+            "/predicted_normal",
+            np.zeros((1, 2, 3)),
+            (40, 170, 60),
+            shaft_radius=0.003,
+            head_radius=0.008,
+            head_length=0.015,
+        )
         self.feedback_arrow = scene.add_arrows(
             "/feedback_force",
             np.zeros((1, 2, 3)),
@@ -219,13 +227,37 @@ class TeleopApp:
             head_length=0.02,
         )
 
-    def _add_object(self, name: str, center: Any, half: Any, material_name: str) -> None:
-        """Draws a scene object (a preset box, or an obstacle the engine reports)."""
+    def _add_object(
+        self,
+        name: str,
+        center: Any,
+        half: Any,
+        material_name: str,
+        shape: str = "box",
+        xyzw: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0),
+    ) -> None:
+        """Draws a scene object (a preset's, or an obstacle the engine reports)."""
         material = get_material(material_name, self.config.scene.material_set)
+        color = tuple(int(255 * c) for c in material.color_rgb)
+        wxyz = (xyzw[3], xyzw[0], xyzw[1], xyzw[2])
+        if shape == "cylinder":
+            import trimesh
+
+            mesh = trimesh.creation.cylinder(radius=half[0], height=2 * half[2], sections=64)
+            self._object_nodes[name] = self.server.scene.add_mesh_simple(
+                f"/world/{name}",
+                np.asarray(mesh.vertices, dtype=np.float32),
+                np.asarray(mesh.faces, dtype=np.uint32),
+                color=color,
+                wxyz=wxyz,
+                position=tuple(center),
+            )
+            return
         self._object_nodes[name] = self.server.scene.add_box(
             f"/world/{name}",
-            color=tuple(int(255 * c) for c in material.color_rgb),
+            color=color,
             dimensions=tuple(2 * h for h in half),
+            wxyz=wxyz,
             position=tuple(center),
         )
 
@@ -262,6 +294,16 @@ class TeleopApp:
             self.show_cloud = gui.add_checkbox("Show cloud", True)
             scan = gui.add_button("Scan")
             obstacle = gui.add_button("Add obstacle")
+        with gui.add_folder("Normal-force assist (001)"):
+            assist = gui.add_checkbox(
+                "Assist",
+                cfg.teleop.controller.mode == "hybrid_force",
+                hint="you drive the tangential motion; the sensorless hybrid controller holds "
+                "F_d along the predicted normal (lower the target onto the surface first)",
+            )
+            fd = self.fd_slider = gui.add_slider(
+                "F_d (N)", 5.0, 50.0, 1.0, cfg.teleop.controller.hybrid.desired_force_n
+            )
         with gui.add_folder("Rendering"):
             self.model_dropdown = gui.add_dropdown(
                 "Contact model", CONTACT_MODEL_CHOICES, initial_value=cfg.haptics.contact_model
@@ -287,13 +329,16 @@ class TeleopApp:
             self.play_path = gui.add_text("Play file", "scenarios/press_block.toml")
             play = gui.add_button("Play script or recording")
         self.plot = gui.add_uplot(
-            data=(np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2)),
+            data=tuple(np.zeros(2) for _ in range(7)),
             series=(
                 uplot.Series(label="t (s)"),
                 uplot.Series(label="normal N", stroke="red"),
                 uplot.Series(label="friction N", stroke="orange"),
                 uplot.Series(label="feedback N", stroke="blue"),
                 uplot.Series(label="S(t)", stroke="green"),
+                # The slave's contact force, true (simulation) and estimated (sensorless, 001).
+                uplot.Series(label="|F| true N", stroke="black"),
+                uplot.Series(label="|F| estimated N", stroke="purple"),
             ),
             title="forces",
             aspect=1.6,
@@ -334,11 +379,28 @@ class TeleopApp:
             lambda _: put(("set", {"scene.contact_surface": self.surface_dropdown.value}))
         )
         self.colour_dropdown.on_update(lambda _: put(("recolour", None)))
+
+        def on_assist(_: object) -> None:
+            on = assist.value
+            put(
+                (
+                    "set",
+                    {
+                        "teleop.controller.mode": "hybrid_force" if on else "impedance",
+                        "haptics.sensorless.enabled": on,
+                        "teleop.controller.hybrid.force_source": "estimated",
+                    },
+                )
+            )
+
+        assist.on_update(on_assist)
         self.show_cloud.on_update(lambda _: put(("recolour", None)))
         self.preset_dropdown.on_update(lambda _: put(("preset", self.preset_dropdown.value)))
 
         def setting(key: str, getter):
             return lambda _: put(("set", {key: getter()}))
+
+        fd.on_update(setting("teleop.controller.hybrid.desired_force_n", lambda: float(fd.value)))
 
         self.model_dropdown.on_update(
             setting("haptics.contact_model", lambda: self.model_dropdown.value)
@@ -534,6 +596,10 @@ class TeleopApp:
             [[point, point + 0.01 * force]] if in_contact else [[point, point]]
         )
         self.feedback_arrow.points = np.array([[handle_world, handle_world + 0.01 * feedback]])
+        # The assist's predicted normal (into the surface), 5 cm long, from the tool's centre.
+        tool = snap_field(snap, "tool_world_m")
+        normal = snap_field(snap, "predicted_normal")
+        self.normal_arrow.points = np.array([[tool, tool + 0.05 * normal]])
         # The offset between the operator's target and the handle it pulls: contact pushes the
         # handle off the target (with a device master), and this line shows by how much.
         target_world = self.anchor + scale * snap_field(snap, "master_target_m")
@@ -554,6 +620,13 @@ class TeleopApp:
             f"penetration {1e3 * f('penetration_m'):.2f} mm",
         ]
         lines.append(self._scan_status(snap))
+        if f("controller_mode"):
+            est = float(np.linalg.norm(snap_field(snap, "estimated_force_n")))
+            true = float(np.linalg.norm(snap_field(snap, "contact_force_n")))
+            lines.append(
+                f"normal-force assist: F_d {self.fd_slider.value:g} N; contact force estimated "
+                f"{est:.1f} N, true {true:.1f} N"
+            )
         if f("recording"):
             lines.append(f"recording to `{self.engine.info.get('path', '?')}`")
         if self._script is not None:
@@ -630,6 +703,8 @@ class TeleopApp:
                 f("friction_n")[0],
                 float(np.linalg.norm(f("feedback_force_n"))),
                 f("ramp")[0],
+                float(np.linalg.norm(f("contact_force_n"))),
+                float(np.linalg.norm(f("estimated_force_n"))),
             )
         )
         columns = np.array(self._history).T
