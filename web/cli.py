@@ -11,7 +11,7 @@ from typing import Any
 from scene.errors import RobotFileError, UnknownRobotError
 from scene.robots import ROBOT_NAMES, robot_spec
 
-EXPERIMENTS = ("impact", "seed001-inclined", "seed001-curved")
+EXPERIMENTS = ("impact", "seed001-inclined", "seed001-curved", "seed000-single-point")
 
 # Bad input of every kind (names, numbers, files) reaches the user as one line, never a trace.
 _EXPECTED_ERRORS = (UnknownRobotError, RobotFileError, ValueError, OSError)
@@ -117,6 +117,13 @@ def _parser() -> argparse.ArgumentParser:
         "at 001's 5 mm/s: 27 s simulated)",
     )
     experiment.add_argument(
+        "--hold",
+        type=float,
+        default=20.0,
+        metavar="S",
+        help="seed000-single-point: how long each material is held at 10 N (default 20 s, 000's)",
+    )
+    experiment.add_argument(
         "--speeds",
         type=float,
         nargs="+",
@@ -215,6 +222,16 @@ def _experiment(args: argparse.Namespace) -> dict[str, Any]:
     if args.name not in EXPERIMENTS:
         raise ValueError(f"unknown experiment {args.name!r}; available: {', '.join(EXPERIMENTS)}")
     robot_spec(args.robot)
+    if args.name == "seed000-single-point":
+        from teleop.experiments.seed000 import run_single_point
+
+        bar, progress = _progress_bar(f"experiment {args.name}", "material")
+        try:
+            return run_single_point(
+                args.robot, hold_s=args.hold, out_dir=Path(args.out) / args.name, progress=progress
+            )
+        finally:
+            bar.close()
     if args.name.startswith("seed001-"):
         from teleop.experiments.seed001 import Seed001Case, run_seed001
 
@@ -235,6 +252,8 @@ def _experiment(args: argparse.Namespace) -> dict[str, Any]:
 def _experiment_table(result: dict[str, Any]) -> str:
     if "force_estimation_rmse_n" in result:
         return _seed001_table(result)
+    if result.get("experiment") == "seed000-single-point":
+        return _seed000_table(result)
     rows = [
         f"experiment impact: {result['robot']}, force scale {result['force_scale']}",
         f"{'speed':>6} {'ramp':>5} {'lowp':>5} {'pass':>5} {'peak N':>8} {'settle s':>9} "
@@ -266,6 +285,28 @@ def _seed001_table(r: dict[str, Any]) -> str:
         f"median {r['normal_error_deg']['median']:.2f} deg, p95 {r['normal_error_deg']['p95']:.2f}",
     ]
     lines += [f"  wrote {path}" for path in r.get("files", {}).values()]
+    return "\n".join(lines)
+
+
+def _seed000_table(r: dict[str, Any]) -> str:
+    lines = [
+        f"experiment seed000-single-point: {r['robot']}, hold {r['hold_s']:g} s at "
+        f"{r['desired_force_n']:g} N",
+        f"  {'material':<12}{'E (MPa)':>10}{'k est (N/m)':>14}{'+-':>9}{'k sim (N/m)':>13}"
+        f"{'err':>7}{'conv s':>8}{'F med N':>9}",
+    ]
+    for row in r["materials"]:
+        sim = row["simulated_stiffness_n_per_m"]
+        err = row["relative_error"]
+        lines.append(
+            f"  {row['material']:<12}{row['youngs_modulus_pa'] / 1e6:>10.3g}"
+            f"{row['stiffness_n_per_m']:>14.0f}{row['stiffness_std_n_per_m']:>9.0f}"
+            f"{'rigid' if sim is None else f'{sim:.0f}':>13}"
+            f"{'-' if err is None else f'{100 * err:.1f}%':>7}{row['converged_s']:>8.2f}"
+            f"{row['force_n']['median']:>9.2f}"
+        )
+    lines.append(f"  ordered by stiffness as by modulus: {r['ordered']}")
+    lines += [f"  wrote {path}" for path in r.get("plots", [])]
     return "\n".join(lines)
 
 

@@ -1,0 +1,92 @@
+"""Paper 000 eq 1-8: the semi-implicit step, its linearisation, and the stiffness EKF."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from haptics.stiffness_ekf import (
+    ContactGeometry,
+    EkfConfig,
+    ekf_init,
+    ekf_step,
+    linearise,
+    semi_implicit_step,
+)
+from scene.robots import RobotModel
+from teleop.config import Config
+from teleop.experiments.seed000 import run_single_point, simulated_stiffness_n_per_m
+from teleop.session import Session
+
+
+def _pressing(panda: RobotModel, material: str, steps: int = 1200):
+    """A session pressing the standard path into a block of `material`, after `steps` ticks."""
+    config = Config()
+    config = replace(config, scene=replace(config.scene, block_material=material))
+    session = Session(config, robot=panda)
+    for _ in range(steps):
+        snap = session.step(session.dt_s)
+    assert snap.contact.in_contact
+    n = np.array(snap.contact.normal_world)
+    geometry = ContactGeometry(n, np.array(snap.contact.point_world_m) + panda.tool_radius_m * n)
+    return config, session, snap, geometry
+
+
+def test_000_eq5_linearisation_matches_finite_differences(panda: RobotModel) -> None:
+    config, session, snap, geometry = _pressing(panda, "silica_gel")
+    with session:
+        data = panda.model.createData()
+        k = simulated_stiffness_n_per_m(config, "silica_gel", panda.tool_radius_m)
+        x = np.concatenate([snap.q_rad, snap.qd_rad_s, [k]])
+        A = linearise(panda, data, x, snap.tau_nm, geometry, 0.5, 1e-3)
+        steps = np.concatenate([np.full(7, 1e-7), np.full(7, 1e-5), [1.0]])
+        fd = np.zeros_like(A)
+        for j, eps in enumerate(steps):
+            dx = np.zeros(x.size)
+            dx[j] = eps
+            plus = semi_implicit_step(panda, data, x + dx, snap.tau_nm, geometry, 0.5, 1e-3)
+            minus = semi_implicit_step(panda, data, x - dx, snap.tau_nm, geometry, 0.5, 1e-3)
+            fd[:, j] = (plus - minus) / (2 * eps)
+    # The contact's dJ/dq term is left out of the analytic form: within 1 % of the largest entry.
+    assert np.abs(A - fd).max() < 0.01 * np.abs(fd).max()
+    # And the qd blocks that 000's printed eq 5 sets to I and h I are not: contact damping.
+    n = panda.nq
+    assert np.abs(A[n : 2 * n, n : 2 * n] - np.eye(n)).max() > 1e-3
+
+
+def test_the_ekf_recovers_the_simulated_stiffness(panda: RobotModel) -> None:
+    # Silica gel is simulated as a linear contact spring of known stiffness (Hertz linearised at
+    # 5 mm): from a prior 6x off, the estimate is within 10 % of it after 2 s of pressing.
+    config, session, snap, geometry = _pressing(panda, "silica_gel")
+    truth = simulated_stiffness_n_per_m(config, "silica_gel", panda.tool_radius_m)
+    cfg = EkfConfig(k0_n_per_m=1e4)
+    rng = np.random.default_rng(5)
+    data = panda.model.createData()
+    with session:
+        state = ekf_init(snap.q_rad, snap.qd_rad_s, cfg)
+        for _ in range(2000):
+            snap = session.step(session.dt_s)
+            q, _ = session.world.joint_state()
+            pin.computeJointJacobians(panda.model, data, q)
+            pin.updateFramePlacements(panda.model, data)
+            J = pin.getFrameJacobian(
+                panda.model, data, panda.tool_frame_id, pin.LOCAL_WORLD_ALIGNED
+            )
+            tau_ext = J[:3].T @ snap.contact.force_world_n + 0.05 * rng.standard_normal(7)
+            q_meas = q + 1e-5 * rng.standard_normal(7)
+            state = ekf_step(state, panda, data, snap.tau_nm, q_meas, tau_ext, geometry, cfg, 1e-3)
+    assert state.stiffness_n_per_m == pytest.approx(truth, rel=0.10)
+    assert state.stiffness_std_n_per_m < 0.05 * truth
+
+
+def test_seed000_single_point_orders_the_materials(tmp_path) -> None:
+    result = run_single_point("panda", ("foam", "sponge"), hold_s=1.5, out_dir=tmp_path)
+    assert result["ordered"] and result["order_by_estimate"] == ["foam", "sponge"]
+    for row in result["materials"]:
+        assert row["relative_error"] < 0.15, row
+    assert (tmp_path / "seed000-single-point.png").stat().st_size > 10_000
+    with pytest.raises(ValueError, match="unobtainium"):
+        run_single_point("panda", ("unobtainium",), hold_s=1.0)
