@@ -100,6 +100,10 @@ _WOOD, _FOAM, _GEL, _SPONGE = (
         0.35,
     ),
 )
+_MUSCLE_SRC = (
+    "shear-wave elastography of skeletal muscle (e.g. Eby et al., J. Biomech. 46 (2013) 2381): "
+    "relaxed 10-30 kPa, contracted 60-200 kPa; nu ~0.45 (nearly incompressible tissue)"
+)
 _REALISTIC = (
     Material("steel", 200e9, 0.30, 0.60, 0.60, 0.05, 0.5, "rigid", (0.6, 0.62, 0.65), _METAL_SRC),
     Material(
@@ -178,6 +182,31 @@ _REALISTIC = (
         "kelvin_voigt",
         _SPONGE,
         "Gibson and Ashby, Cellular Solids (1997): flexible polyurethane foam 10-100 kPa",
+    ),
+    # Seed 000's palpation case: a forearm whose muscle relaxes and contracts under the tool.
+    Material(
+        "forearm_relaxed",
+        20e3,
+        0.45,
+        0.50,
+        0.10,
+        0.5,
+        0.05,
+        "kelvin_voigt",
+        (0.93, 0.72, 0.62),
+        _MUSCLE_SRC,
+    ),
+    Material(
+        "forearm_contracted",
+        120e3,
+        0.45,
+        0.50,
+        0.15,
+        0.5,
+        0.05,
+        "kelvin_voigt",
+        (0.85, 0.55, 0.5),
+        _MUSCLE_SRC,
     ),
 )
 _TABLE2 = "Zheng et al. (seed 000) Table 2, as printed; friction etc. from the realistic set"

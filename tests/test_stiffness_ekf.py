@@ -90,3 +90,14 @@ def test_seed000_single_point_orders_the_materials(tmp_path) -> None:
     assert (tmp_path / "seed000-single-point.png").stat().st_size > 10_000
     with pytest.raises(ValueError, match="unobtainium"):
         run_single_point("panda", ("unobtainium",), hold_s=1.0)
+
+
+def test_seed000_palpation_follows_the_muscle(tmp_path) -> None:
+    from teleop.experiments.seed000 import run_palpation
+
+    phases = ((0.0, "forearm_relaxed"), (3.0, "forearm_contracted"), (5.0, "forearm_relaxed"))
+    result = run_palpation("panda", phases, end_s=7.0, out_dir=tmp_path)
+    assert result["follows"], result["phases"]
+    relaxed, contracted, back = (p["estimate_n_per_m"] for p in result["phases"])
+    assert contracted > 4 * relaxed and back == pytest.approx(relaxed, rel=0.2)
+    assert all(p["settle_s"] < 0.5 for p in result["phases"][1:])

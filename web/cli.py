@@ -11,7 +11,13 @@ from typing import Any
 from scene.errors import RobotFileError, UnknownRobotError
 from scene.robots import ROBOT_NAMES, robot_spec
 
-EXPERIMENTS = ("impact", "seed001-inclined", "seed001-curved", "seed000-single-point")
+EXPERIMENTS = (
+    "impact",
+    "seed001-inclined",
+    "seed001-curved",
+    "seed000-single-point",
+    "seed000-palpation",
+)
 
 # Bad input of every kind (names, numbers, files) reaches the user as one line, never a trace.
 _EXPECTED_ERRORS = (UnknownRobotError, RobotFileError, ValueError, OSError)
@@ -222,6 +228,10 @@ def _experiment(args: argparse.Namespace) -> dict[str, Any]:
     if args.name not in EXPERIMENTS:
         raise ValueError(f"unknown experiment {args.name!r}; available: {', '.join(EXPERIMENTS)}")
     robot_spec(args.robot)
+    if args.name == "seed000-palpation":
+        from teleop.experiments.seed000 import run_palpation
+
+        return run_palpation(args.robot, out_dir=Path(args.out) / args.name)
     if args.name == "seed000-single-point":
         from teleop.experiments.seed000 import run_single_point
 
@@ -254,6 +264,17 @@ def _experiment_table(result: dict[str, Any]) -> str:
         return _seed001_table(result)
     if result.get("experiment") == "seed000-single-point":
         return _seed000_table(result)
+    if result.get("experiment") == "seed000-palpation":
+        rows = [f"experiment seed000-palpation: {result['robot']}, {result['press_force_n']:g} N"]
+        for ph in result["phases"]:
+            rows.append(
+                f"  {ph['start_s']:5.1f}-{ph['end_s']:5.1f} s {ph['material']:<20} k sim "
+                f"{ph['simulated_stiffness_n_per_m']:7.0f}  est {ph['estimate_n_per_m']:7.0f} N/m"
+                f"  ({100 * ph['relative_error']:.1f} %, within 20 % after {ph['settle_s']:.3f} s)"
+            )
+        rows.append(f"  the estimate follows every change: {result['follows']}")
+        rows += [f"  wrote {path}" for path in result["plots"]]
+        return "\n".join(rows)
     rows = [
         f"experiment impact: {result['robot']}, force scale {result['force_scale']}",
         f"{'speed':>6} {'ramp':>5} {'lowp':>5} {'pass':>5} {'peak N':>8} {'settle s':>9} "

@@ -1,4 +1,6 @@
-"""`seed000-single-point`: contact-stiffness estimation on the four materials of 000's Table 2.
+"""`seed000-single-point` and `seed000-palpation`: paper 000's stiffness-estimation cases.
+
+Single point: contact-stiffness estimation on the four materials of 000's Table 2.
 
 For each material a block of it under the tool (the predefined contact point is the block's
 centre): the slave descends until contact under 001's force controller (F/T-sensor feedback,
@@ -8,6 +10,10 @@ external joint torque (a joint-torque sensor with 0.05 N m noise). 000 Fig 5: th
 converges and orders the materials. The simulation's own contact stiffness is known for the
 soft materials (pybullet's compliant contact, Hertz linearised at 5 mm; see scene/world.py), so
 the estimate is also checked against it; wood is pybullet's rigid contact (no set stiffness).
+
+Palpation (000 Fig 7): a forearm-like block under a constant 5 N press, its muscle switching
+between relaxed (20 kPa) and contracted (120 kPa) every 6 s; the estimate follows each change and
+returns on relaxation. The filter's random walk is wider here (1 % a tick) so it can follow.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from scene.config import RobotConfig
 from scene.materials import get_material, linearised_hertz_stiffness_n_per_m
 from scene.robots import RobotModel, load_robot
 from teleop.config import Config
+from teleop.events import SetMaterial
 from teleop.master.sources import WaypointPath
 from teleop.session import Session
 
@@ -34,11 +41,14 @@ DESIRED_FORCE_N = 10.0
 SETTLE_S = 3.0
 
 
-def _config(robot: str, material: str) -> Config:
+def _config(robot: str, material: str, force_n: float = DESIRED_FORCE_N) -> Config:
     base = Config(robot=RobotConfig(name=robot))
     hybrid = replace(
         base.teleop.controller.hybrid,
-        desired_force_n=DESIRED_FORCE_N,
+        desired_force_n=force_n,
+        # Table I's eta = 0.13 is for metal: against a 561 N/m forearm in series with K = 1000 N/m
+        # the force closes on F_d with a 14 s time constant; eta = 3 makes it ~0.6 s.
+        integral_gain=3.0,
         force_source="sensor",
         adjust_orientation=False,
         predict_profile=False,
@@ -63,24 +73,32 @@ def simulated_stiffness_n_per_m(
     )
 
 
-def run_material(
-    robot: RobotModel, robot_name: str, material: str, hold_s: float, seed: int = 0
-) -> dict[str, Any]:
-    """One material: descend, hold F_d, estimate; returns the row and its time series."""
-    config = _config(robot_name, material)
+def _press_and_estimate(
+    robot: RobotModel,
+    config: Config,
+    duration: float,
+    ekf_config: EkfConfig,
+    seed: int,
+    schedule: Sequence[tuple[float, str]] = (),
+) -> dict[str, np.ndarray]:
+    """Descend onto the block, hold F_d, run the EKF from contact on; materials switch at the
+    scheduled times. Returns the time series (t, k, k_std, force, true k)."""
     z = -config.scene.clearance_m  # the reference at the block's surface
-    duration = SETTLE_S + hold_s
     path = WaypointPath(np.array([0.0, duration]), np.array([[0.0, 0.0, z], [0.0, 0.0, z]]))
-    ekf_config = EkfConfig()
     rng = np.random.default_rng(seed)
+    pending = sorted(schedule)
+    material = config.scene.block_material
     data = robot.model.createData()
     steps = round(duration / config.scene.dt_s)
-    t_est, k_est, k_std, forces = [], [], [], []
+    t_est, k_est, k_std, forces, k_true = [], [], [], [], []
     state = None
     geometry = None
     with Session(config, source=path, robot=robot) as session:
         h = session.dt_s
         for _ in range(steps):
+            while pending and pending[0][0] <= session.t_s:
+                material = pending.pop(0)[1]
+                session.command(SetMaterial("block", material))
             snap = session.step(h)
             contact = snap.contact
             if geometry is None:
@@ -109,10 +127,27 @@ def run_material(
             k_est.append(state.stiffness_n_per_m)
             k_std.append(state.stiffness_std_n_per_m)
             forces.append(contact.normal_force_n)
+            sim = simulated_stiffness_n_per_m(config, material, robot.tool_radius_m)
+            k_true.append(np.nan if sim is None else sim)
     if state is None:
         raise RuntimeError(f"seed000 {material}: the tool never touched the block")
-    t = np.array(t_est)
-    k = np.array(k_est)
+    return {
+        "t_s": np.array(t_est),
+        "k": np.array(k_est),
+        "k_std": np.array(k_std),
+        "force_n": np.array(forces),
+        "k_true": np.array(k_true),
+    }
+
+
+def run_material(
+    robot: RobotModel, robot_name: str, material: str, hold_s: float, seed: int = 0
+) -> dict[str, Any]:
+    """One material: descend, hold F_d, estimate; returns the row and its time series."""
+    config = _config(robot_name, material)
+    duration = SETTLE_S + hold_s
+    series = _press_and_estimate(robot, config, duration, EkfConfig(), seed)
+    t, k, k_std, f = series["t_s"], series["k"], series["k_std"], series["force_n"]
     final = float(np.median(k[t >= duration - 1.0]))
     within = np.abs(k - final) <= 0.1 * final
     # Converged: from the first time after which the estimate stays within 10 % of its final.
@@ -121,7 +156,6 @@ def run_material(
         float(t[outside[-1] + 1] - t[0]) if outside.size and outside[-1] + 1 < t.size else 0.0
     )
     hold = t >= SETTLE_S
-    f = np.array(forces)
     sim_k = simulated_stiffness_n_per_m(config, material, robot.tool_radius_m)
     row = {
         "material": material,
@@ -133,7 +167,7 @@ def run_material(
         "converged_s": converged_at,
         "force_n": {"median": float(np.median(f[hold])), "sd": float(np.std(f[hold]))},
     }
-    return {"row": row, "t_s": t, "k": k, "k_std": np.array(k_std)}
+    return {"row": row, "t_s": t, "k": k, "k_std": k_std}
 
 
 def run_single_point(
@@ -207,3 +241,93 @@ def _plot(runs: list[dict[str, Any]], out_dir: Path) -> str:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return str(path)
+
+
+PALPATION_FORCE_N = 5.0
+PALPATION_PHASES: tuple[tuple[float, str], ...] = (
+    (0.0, "forearm_relaxed"),
+    (8.0, "forearm_contracted"),
+    (14.0, "forearm_relaxed"),
+    (20.0, "forearm_contracted"),
+    (26.0, "forearm_relaxed"),
+)
+PALPATION_END_S = 32.0
+
+
+def run_palpation(
+    robot: str = "panda",
+    phases: Sequence[tuple[float, str]] = PALPATION_PHASES,
+    end_s: float = PALPATION_END_S,
+    out_dir: Path | None = None,
+) -> dict[str, Any]:
+    """000 Fig 7: the stiffness estimate under a constant press while the muscle switches.
+
+    Returns:
+        {"phases": [{"start_s", "end_s", "material", "simulated_stiffness_n_per_m",
+        "estimate_n_per_m" (median of the phase's last 2 s), "relative_error",
+        "settle_s" (from the switch to within 20 % of the phase's stiffness)}], "follows": bool,
+        "plots": [PATHS], ...}.
+    """
+    if not phases or phases[0][0] != 0.0 or end_s <= phases[-1][0]:
+        raise ValueError("seed000-palpation: phases must start at 0 s and end before end_s")
+    model = load_robot(RobotConfig(name=robot))
+    config = _config(robot, phases[0][1], PALPATION_FORCE_N)
+    series = _press_and_estimate(
+        model, config, end_s, EkfConfig(k_walk=0.01), seed=7, schedule=list(phases[1:])
+    )
+    t, k = series["t_s"], series["k"]
+    rows = []
+    bounds = [*(p[0] for p in phases), end_s]
+    for (start, material), end in zip(phases, bounds[1:], strict=True):
+        sim = simulated_stiffness_n_per_m(config, material, model.tool_radius_m)
+        in_phase = (t >= start) & (t < end)
+        late = in_phase & (t >= end - 2.0)
+        estimate = float(np.median(k[late]))
+        close = in_phase & (np.abs(k - sim) <= 0.2 * sim)
+        first = t[close][0] - start if close.any() else float("nan")
+        rows.append(
+            {
+                "start_s": start,
+                "end_s": end,
+                "material": material,
+                "simulated_stiffness_n_per_m": sim,
+                "estimate_n_per_m": estimate,
+                "relative_error": abs(estimate - sim) / sim,
+                "settle_s": float(first),
+            }
+        )
+    result: dict[str, Any] = {
+        "experiment": "seed000-palpation",
+        "robot": robot,
+        "press_force_n": PALPATION_FORCE_N,
+        "phases": rows,
+        "follows": all(r["relative_error"] < 0.2 for r in rows[1:]),
+        "plots": [],
+    }
+    if out_dir is not None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        out_dir.mkdir(parents=True, exist_ok=True)
+        fig, (ax, bx) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+        ax.plot(t, k, lw=1.0, color="tab:red", label="EKF estimate")
+        ax.fill_between(t, k - series["k_std"], k + series["k_std"], color="tab:red", alpha=0.2)
+        ax.plot(t, series["k_true"], lw=1.0, ls="--", color="k", label="the simulation's")
+        ax.set_ylabel("contact stiffness (N/m)")
+        ax.set_title("seed000 palpation: relaxed / contracted forearm under a 5 N press")
+        ax.legend(loc="upper left", fontsize=8)
+        bx.plot(t, series["force_n"], lw=0.8, color="tab:blue")
+        bx.axhline(PALPATION_FORCE_N, color="k", lw=0.6, ls="--")
+        bx.set_ylabel("normal force (N)")
+        bx.set_xlabel("time (s)")
+        for a in (ax, bx):
+            a.grid(alpha=0.3)
+        fig.tight_layout()
+        png = out_dir / "seed000-palpation.png"
+        fig.savefig(png, dpi=110)
+        plt.close(fig)
+        result["plots"] = [str(png)]
+        (out_dir / "seed000-palpation.json").write_text(json.dumps(result, indent=2) + "\n")
+    return result
