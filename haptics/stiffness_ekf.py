@@ -46,7 +46,9 @@ class EkfConfig:
         q_std_rad, qd_std_rad_s: process noise per tick on q and qd.
         k_walk: the stiffness's random walk per tick, relative to its estimate.
         obs_q_std_rad: encoder noise; obs_tau_std_nm: the external-torque measurement's.
-        k_min_n_per_m: the estimate is kept above this.
+        k_min_n_per_m, k_max_n_per_m: the estimate is kept between these. Past ~1e7 N/m
+            (rigid contact) the semi-implicit prediction at 1 ms goes unstable (h^2 k / m > 1)
+            and the filter diverges.
     """
 
     delta: float = 0.5
@@ -58,6 +60,7 @@ class EkfConfig:
     obs_q_std_rad: float = 1e-5
     obs_tau_std_nm: float = 0.05
     k_min_n_per_m: float = 10.0
+    k_max_n_per_m: float = 1e7
 
 
 def _contact_force(
@@ -267,7 +270,7 @@ def ekf_step(
     S = H @ P @ H.T + R
     L = np.linalg.solve(S, H @ P).T  # Kalman gain P H^T S^-1 (S and P symmetric)
     mu_new = prior + L @ innovation
-    mu_new[-1] = max(float(mu_new[-1]), config.k_min_n_per_m)
+    mu_new[-1] = min(max(float(mu_new[-1]), config.k_min_n_per_m), config.k_max_n_per_m)
     I_LH = np.eye(2 * n + 1) - L @ H
     sigma_new = I_LH @ P @ I_LH.T + L @ R @ L.T  # Joseph form: stays symmetric and PSD
     return EkfState(mu_new, sigma_new)
