@@ -40,6 +40,9 @@ class HybridForceConfig:
             "sensor" (the simulation's contact force, as an F/T sensor would give it).
         adjust_orientation: turn the tool toward the predicted normal (eq 38-42).
         predict_profile: correct the reference height by the profile (eq 27-33).
+        force_law: how the normal amendment is found: "impedance" (001 eq 22-23), "mpc"
+            (000 eq 15-16), "gape" or "cfe" (000's baselines); see teleop/force_laws.py.
+        gape_time_constant_s: the GaPE baseline's force time constant.
     """
 
     period_s: float = 0.004
@@ -63,6 +66,8 @@ class HybridForceConfig:
     force_source: str = "estimated"
     adjust_orientation: bool = True
     predict_profile: bool = True
+    force_law: str = "impedance"
+    gape_time_constant_s: float = 0.05
 
 
 FORCE_SOURCES = ("estimated", "sensor")

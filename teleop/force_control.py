@@ -24,7 +24,7 @@ F_n = F_R - (F_R . s_f) s_f (the force less its component along the motion).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pinocchio as pin
@@ -33,6 +33,7 @@ from haptics.dynamics import SlaveDynamics, spd_solve
 from scene.robots import RobotModel
 from teleop.config import FORCE_SOURCES, HybridForceConfig
 from teleop.control import ControlOutput
+from teleop.force_laws import LawInput, LawState, MpcSolver, effective_stiffness, gape_step
 
 _DOWN = np.array([0.0, 0.0, -1.0])
 
@@ -104,11 +105,16 @@ def impedance_step(
     limit = config.integral_limit_n
     omega = min(max(state.omega_n + config.integral_gain * T * u, -limit), limit)
     b = B / (T * T)
-    e = ((2.0 * b + D / T) * state.e1_m - b * state.e2_m + u + omega) / (b + D / T + K)
+    free = ((2.0 * b + D / T) * state.e1_m - b * state.e2_m + u + omega) / (b + D / T + K)
+    e = free
     if config.max_amendment_speed_m_s > 0.0:
         step = config.max_amendment_speed_m_s * T
         e = min(max(e, state.e1_m - step), state.e1_m + step)
     e = min(max(e, -config.max_amendment_m), config.max_amendment_m)
+    if e != free:
+        # Conditional integration: while the amendment is held by its bounds (the approach) the
+        # integral does not wind up; 2.5 s of approach wound it to -16 N and an 8 s overshoot.
+        omega = state.omega_n
     return ImpedanceState(e, state.e1_m, omega), e
 
 
@@ -237,6 +243,8 @@ def outer_step(
     dyn: SlaveDynamics,
     force_on_surface_n: np.ndarray,
     tool_radius_m: float = 0.0,
+    law_input: LawInput | None = None,
+    mpc: MpcSolver | None = None,
 ) -> HybridState:
     """One outer period: profile, normal, impedance amendment and orientation demand.
 
@@ -247,6 +255,8 @@ def outer_step(
         dyn: the slave's terms now (the tool's position and orientation).
         force_on_surface_n: (3,) F_R, the force the tool exerts on the surface now.
         tool_radius_m: the tool sphere's radius (the lever from its centre to the contact).
+        law_input: the measurements the "mpc", "gape" and "cfe" laws read.
+        mpc: the MPC's solver ("mpc").
 
     Returns:
         The state with the new demands (x_d, R_d).
@@ -270,7 +280,13 @@ def outer_step(
     blended = state.s_n + config.normal_smoothing * (measured - state.s_n)
     s_n = blended / float(np.linalg.norm(blended))
     force = float(force_on_surface_n @ s_n)
-    impedance, e = impedance_step(state.impedance, force, config)
+    if state.x_d_m is None:
+        # The first period: the demand starts where the tool is (e out of the surface by the
+        # tool's height over the reference), so the bounded de/dt is the approach; starting at
+        # the reference made the joint loop drop the tool onto the surface at ~1 m/s.
+        start = float((x_r - dyn.p_world_tool) @ s_n)
+        state = replace(state, e_m=start, impedance=ImpedanceState(start, start, 0.0))
+    impedance, e = _amendment(state, config, force, law_input, mpc)
     x_d = x_r - e * s_n  # eq 24 along the normal (e > 0: out of the surface)
     # R_i of eq 41 is the last demand, not the measured orientation: the joint loop holds the
     # wrist with a small static error under the contact's torque (friction at the sphere), and
@@ -281,6 +297,44 @@ def outer_step(
     return HybridState(
         state.tick, impedance, z_offset, ref, x_r, history, s_n, x_d, R_d, state.q_d, e, force
     )
+
+
+def _amendment(
+    state: HybridState,
+    config: HybridForceConfig,
+    force: float,
+    inp: LawInput | None,
+    mpc: MpcSolver | None,
+) -> tuple[ImpedanceState, float]:
+    """The period's amendment e (> 0 out of the surface) by the configured force law."""
+    law = config.force_law
+    if law == "impedance":
+        return impedance_step(state.impedance, force, config)
+    assert inp is not None, f"force law {law!r} needs its measurements"
+    depth = -state.e_m
+    step = config.max_amendment_speed_m_s * config.period_s
+    if not math.isfinite(inp.stiffness_n_per_m):
+        return state.impedance, -(depth + step)  # no contact yet: approach at the bounded speed
+    if law == "cfe":
+        # Position control to the Hertz depth past the contact point (the reference is at it);
+        # lifted off (no force), it searches for the surface again at the bounded speed.
+        target = inp.hertz_depth_m if inp.force_n > 0.2 else depth + step
+        return state.impedance, -(depth + min(max(target - depth, -step), step))
+    if law == "gape":
+        _, new_depth = gape_step(
+            LawState(depth),
+            inp,
+            config.desired_force_n,
+            config.period_s,
+            config.gape_time_constant_s,
+            config.max_amendment_speed_m_s,
+        )
+    else:
+        assert mpc is not None
+        k_eff = effective_stiffness(inp.stiffness_n_per_m, inp.loop_stiffness_n_per_m)
+        new_depth = mpc.solve(depth, inp.force_n, k_eff, config.desired_force_n, config.period_s)
+    new_depth = min(max(new_depth, -config.max_amendment_m), config.max_amendment_m)
+    return state.impedance, -new_depth
 
 
 def ik_step(

@@ -162,6 +162,14 @@ class Session:
             self._hybrid = HybridState(q_d=self.robot.home_q_rad.copy())
             self._period_ticks = round(hybrid.period_s / self.dt_s)
             self._ik_data = self.robot.model.createData()
+            if hybrid.force_law != "impedance":
+                from haptics.stiffness_ekf import EkfConfig
+                from teleop.force_laws import ContactEstimator, MpcConfig
+
+                self.contact_estimator = ContactEstimator(
+                    self.robot, MpcConfig(), EkfConfig(k_walk=0.01), hybrid.joint_bandwidth_hz
+                )
+        self._tau_prev: np.ndarray | None = None
         self.drive = (
             DriveSimulation(sensorless, self.robot.tau_max_nm, self.dt_s)
             if sensorless.enabled
@@ -419,11 +427,28 @@ class Session:
         h = self._hybrid
         assert h is not None
         cfg = self.config.teleop.controller.hybrid
+        estimator = getattr(self, "contact_estimator", None)
+        if estimator is not None:
+            estimator.update(dyn, self._tau_prev, self._sensed, self.dt_s)
         if h.tick % self._period_ticks == 0:
             sensed = self._sensed.force_world_n if self._sensed is not None else _ZERO3
             on_robot = self._estimated if cfg.force_source == "estimated" else sensed
+            law_input = None
+            if estimator is not None:
+                body = self._sensed.body if self._sensed is not None else ""
+                material = self.renderer.params.terms_for(body).material if body else None
+                law_input = estimator.law_input(
+                    dyn, self._sensed, h.s_n, material, cfg.desired_force_n
+                )
             h = outer_step(
-                h, cfg, reference_m, dyn, -np.asarray(on_robot), self.robot.tool_radius_m
+                h,
+                cfg,
+                reference_m,
+                dyn,
+                -np.asarray(on_robot),
+                self.robot.tool_radius_m,
+                law_input,
+                None if estimator is None else estimator.mpc,
             )
             q_d = ik_step(
                 self.robot,
@@ -436,7 +461,9 @@ class Session:
             h = replace(h, q_d=q_d)
         self._hybrid = replace(h, tick=h.tick + 1)
         assert h.q_d is not None
-        return joint_position_control(self.robot, dyn, h.q_d, cfg)
+        control = joint_position_control(self.robot, dyn, h.q_d, cfg)
+        self._tau_prev = control.tau_nm
+        return control
 
     def close(self) -> None:
         """Releases the physics world."""

@@ -67,12 +67,22 @@ def test_001_eq22_23_impedance_update_by_hand() -> None:
 
 
 def test_the_amendment_rate_limit_and_the_integral_clamp_hold() -> None:
+    # Far from the surface (no force) e walks at the speed bound and the integral is frozen
+    # (conditional integration: no windup during the approach) ...
     config = HybridForceConfig(integral_limit_n=1.0)
     state = ImpedanceState()
     for _ in range(100):
         previous = state.e1_m
         state, e = impedance_step(state, 0.0, config)
-        assert abs(e - previous) <= config.max_amendment_speed_m_s * config.period_s + 1e-15
+        assert e - previous == pytest.approx(-config.max_amendment_speed_m_s * config.period_s)
+    assert state.omega_n == 0.0
+    # ... and with the bounds out of the way the integral stops at its clamp.
+    free = HybridForceConfig(
+        integral_limit_n=1.0, max_amendment_speed_m_s=0.0, max_amendment_m=10.0
+    )
+    state = ImpedanceState()
+    for _ in range(100):
+        state, _ = impedance_step(state, 0.0, free)
     assert state.omega_n == -1.0
 
 

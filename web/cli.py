@@ -16,6 +16,7 @@ EXPERIMENTS = (
     "seed001-inclined",
     "seed001-curved",
     "seed000-single-point",
+    "seed000-continuous",
     "seed000-palpation",
 )
 
@@ -130,6 +131,12 @@ def _parser() -> argparse.ArgumentParser:
         help="seed000-single-point: how long each material is held at 10 N (default 20 s, 000's)",
     )
     experiment.add_argument(
+        "--runs",
+        type=int,
+        default=4,
+        help="seed000-continuous: runs per method and force (default 4, 000's four subjects)",
+    )
+    experiment.add_argument(
         "--speeds",
         type=float,
         nargs="+",
@@ -228,6 +235,16 @@ def _experiment(args: argparse.Namespace) -> dict[str, Any]:
     if args.name not in EXPERIMENTS:
         raise ValueError(f"unknown experiment {args.name!r}; available: {', '.join(EXPERIMENTS)}")
     robot_spec(args.robot)
+    if args.name == "seed000-continuous":
+        from teleop.experiments.seed000 import run_continuous
+
+        bar, progress = _progress_bar(f"experiment {args.name}", "run")
+        try:
+            return run_continuous(
+                args.robot, runs=args.runs, out_dir=Path(args.out) / args.name, progress=progress
+            )
+        finally:
+            bar.close()
     if args.name == "seed000-palpation":
         from teleop.experiments.seed000 import run_palpation
 
@@ -264,6 +281,8 @@ def _experiment_table(result: dict[str, Any]) -> str:
         return _seed001_table(result)
     if result.get("experiment") == "seed000-single-point":
         return _seed000_table(result)
+    if result.get("experiment") == "seed000-continuous":
+        return _continuous_table(result)
     if result.get("experiment") == "seed000-palpation":
         rows = [f"experiment seed000-palpation: {result['robot']}, {result['press_force_n']:g} N"]
         for ph in result["phases"]:
@@ -327,6 +346,31 @@ def _seed000_table(r: dict[str, Any]) -> str:
             f"{row['force_n']['median']:>9.2f}"
         )
     lines.append(f"  ordered by stiffness as by modulus: {r['ordered']}")
+    lines += [f"  wrote {path}" for path in r.get("plots", [])]
+    return "\n".join(lines)
+
+
+def _continuous_table(r: dict[str, Any]) -> str:
+    paper = {(p["method"], p["material"], p["f_des_n"]): p for p in r["paper_table3"]}
+    lines = [
+        f"experiment seed000-continuous: {r['robot']}, {r['runs']} runs each, crossing at "
+        f"{r['speed_m_s'] * 100:g} cm/s; median +- SD (paper's, S1-S4 average)",
+    ]
+    for row in r["table3"]:
+        ref = paper.get((row["method"], row["material"], row["f_des_n"]))
+        theirs = "" if ref is None else f"   ({ref['median_n']:.2f} +- {ref['sd_n']:.2f})"
+        lines.append(
+            f"  {row['method']:<5} {row['f_des_n']:4.0f} N {row['material']:<11}"
+            f"{row['median_n']:7.2f} +- {row['sd_n']:5.2f}{theirs}"
+        )
+    for key in ("max_fluctuation_n", "max_impact_n", "avg_force_error_n"):
+        lines.append(f"  {key}: " + ", ".join(f"{m} {v:.2f}" for m, v in r[key].items()))
+    if "max_impact_reduction" in r:
+        lines.append(
+            f"  MPC against the better baseline: peak force {100 * r['max_impact_reduction']:.0f}"
+            f" % lower (paper 50 %), mean force error {100 * r['avg_force_error_reduction']:.0f}"
+            " % lower (paper 42 %)"
+        )
     lines += [f"  wrote {path}" for path in r.get("plots", [])]
     return "\n".join(lines)
 

@@ -331,3 +331,284 @@ def run_palpation(
         result["plots"] = [str(png)]
         (out_dir / "seed000-palpation.json").write_text(json.dumps(result, indent=2) + "\n")
     return result
+
+
+# -- seed000-continuous ------------------------------------------------------------------------
+
+# 000 Table 3 as printed: subject -> method -> (F_des 5 N: wood, silica gel, foam, sponge; then
+# F_des 15 N: the same), "median +- SD". "Ours" is 000's MPC.
+_TABLE3_TEXT = """
+S1 GaPE 4.87±0.29 4.88±0.29 4.91±0.24 4.87±0.38 14.67±0.94 14.69±0.83 14.75±0.42 14.68±0.80
+S1 CFE 4.87±0.34 4.85±0.22 4.92±0.20 4.97±0.31 14.69±0.99 14.65±0.34 14.76±0.34 14.67±0.70
+S1 Ours 4.96±0.32 4.96±0.29 4.99±0.27 4.96±0.34 14.96±1.02 14.95±0.53 15.03±0.46 14.91±0.78
+S2 GaPE 4.87±0.31 4.88±0.25 4.91±0.21 4.86±0.33 14.68±0.92 14.68±0.59 14.74±0.48 14.69±0.80
+S2 CFE 4.87±0.30 4.87±0.24 4.91±0.21 4.87±0.33 14.69±0.92 14.66±0.31 14.76±0.30 14.67±0.62
+S2 Ours 4.97±0.33 4.97±0.30 5.00±0.22 4.97±0.34 14.97±0.97 14.96±0.45 15.01±0.44 14.95±0.82
+S3 GaPE 4.88±0.38 4.88±0.28 4.93±0.23 4.86±0.35 14.70±0.93 14.70±0.44 14.75±0.37 14.66±0.80
+S3 CFE 4.88±0.35 4.87±0.22 4.93±0.19 4.85±0.33 14.68±0.89 14.66±0.33 14.76±0.38 14.68±0.69
+S3 Ours 4.97±0.35 4.96±0.31 5.01±0.29 4.93±0.37 14.96±1.08 14.96±0.46 15.02±0.42 14.95±0.73
+S4 GaPE 4.88±0.38 4.88±0.31 4.93±0.24 4.85±0.36 14.70±0.94 14.68±0.63 14.76±0.43 14.66±0.80
+S4 CFE 4.89±0.40 4.87±0.26 4.92±0.19 4.86±0.32 14.70±0.94 14.66±0.34 14.74±0.36 14.66±0.64
+S4 Ours 4.97±0.33 4.98±0.29 5.00±0.22 4.96±0.33 14.97±0.93 14.97±0.54 15.02±0.40 14.95±0.87
+"""
+_METHOD_OF_PAPER = {"GaPE": "gape", "CFE": "cfe", "Ours": "mpc"}
+
+
+def paper_table3() -> list[dict[str, Any]]:
+    """000 Table 3 averaged over its four subjects: method, material, F_des, median, SD."""
+    cells: dict[tuple[str, str, float], list[tuple[float, float]]] = {}
+    for line in _TABLE3_TEXT.strip().splitlines():
+        _, method, *values = line.split()
+        for i, value in enumerate(values):
+            median, sd = (float(v) for v in value.split("±"))
+            key = (_METHOD_OF_PAPER[method], MATERIALS[i % 4], 5.0 if i < 4 else 15.0)
+            cells.setdefault(key, []).append((median, sd))
+    return [
+        {
+            "method": m,
+            "material": mat,
+            "f_des_n": f,
+            "median_n": float(np.mean([c[0] for c in v])),
+            "sd_n": float(np.mean([c[1] for c in v])),
+        }
+        for (m, mat, f), v in cells.items()
+    ]
+
+
+METHODS = ("mpc", "gape", "cfe")
+CONTINUOUS_FORCES_N = (5.0, 10.0, 15.0)
+CROSS_SPEED_M_S = 0.02
+CROSS_SCALE = 2.5
+_EDGE_Y_M = 0.12  # the traverse runs from -12 to +12 cm across the slabs (they span +-15 cm)
+
+
+def _continuous_config(robot: str, method: str, force_n: float, max_force_n: float) -> Config:
+    base = Config(robot=RobotConfig(name=robot))
+    hybrid = replace(
+        base.teleop.controller.hybrid,
+        desired_force_n=force_n,
+        force_source="sensor",
+        adjust_orientation=False,
+        predict_profile=False,
+        force_law=method,
+        integral_gain=3.0,
+    )
+    controller = replace(base.teleop.controller, mode="hybrid_force", hybrid=hybrid)
+    # The Omega.3's +-55 mm in y cannot span the +-12 cm traverse: the mapping scales it.
+    mapping = replace(base.teleop.mapping, scale=CROSS_SCALE)
+    return replace(
+        base,
+        scene=replace(base.scene, preset="slabs"),
+        teleop=replace(base.teleop, controller=controller, mapping=mapping),
+    )
+
+
+def run_crossing(
+    robot: RobotModel,
+    robot_name: str,
+    method: str,
+    force_n: float,
+    seed: int = 0,
+    start_y_m: float = -_EDGE_Y_M,
+    end_y_m: float = _EDGE_Y_M,
+    max_force_n: float = 25.0,
+) -> dict[str, Any]:
+    """One traverse across the slabs at F_des with one method; the time series and the slabs."""
+    config = _continuous_config(robot_name, method, force_n, max_force_n)
+    z = -config.scene.clearance_m
+    settle = 4.0
+    travel = abs(end_y_m - start_y_m) / CROSS_SPEED_M_S
+    times = np.array([0.0, 2.0, settle, settle + travel])
+    points = np.array([[0, 0, z], [0, start_y_m, z], [0, start_y_m, z], [0, end_y_m, z]])
+    path = WaypointPath(times, points / CROSS_SCALE, blend="linear")  # in the master frame
+    steps = round(times[-1] / config.scene.dt_s)
+    t, y, f, body = np.zeros(steps), np.zeros(steps), np.zeros(steps), []
+    stiffness = np.full(steps, np.nan)
+    with Session(config, source=path, robot=robot) as session:
+        estimator = getattr(session, "contact_estimator", None)
+        if estimator is not None:
+            estimator.rng = np.random.default_rng(seed)
+            estimator.mpc.config = replace(estimator.mpc.config, max_force_n=max_force_n)
+        for i in range(steps):
+            snap = session.step(session.dt_s)
+            t[i], y[i] = snap.t_s, snap.tool_world_m[1]
+            f[i] = snap.contact.normal_force_n
+            body.append(snap.contact.body)
+            if estimator is not None and estimator.state is not None:
+                stiffness[i] = estimator.state.stiffness_n_per_m
+        solve_us = list(estimator.mpc.solve_us) if estimator is not None else []
+        slabs = [
+            (o.name, o.center_m[1], o.half_extents_m[1], o.material.name)
+            for o in session.world.objects.values()
+            if o.name.startswith("slab_")
+        ]
+    return {
+        "t_s": t,
+        "y_m": y,
+        "force_n": f,
+        "body": body,
+        "stiffness": stiffness,
+        "settle_s": settle,
+        "slabs": slabs,
+        "solve_us": solve_us,
+    }
+
+
+def _segments(run: dict[str, Any], margin_m: float = 0.0125) -> dict[str, np.ndarray]:
+    """Per material, the forces while the tool is over the slab's middle (away from edges)."""
+    out = {}
+    moving = run["t_s"] >= run["settle_s"]
+    for _, cy, hy, material in run["slabs"]:
+        inside = moving & (np.abs(run["y_m"] - cy) <= hy - margin_m)
+        out[material] = run["force_n"][inside]
+    return out
+
+
+def _crossing_fluctuation(run: dict[str, Any], force_n: float, window_m: float = 0.01) -> float:
+    """The largest |F - F_des| within +-1 cm of the boundaries between slabs."""
+    moving = run["t_s"] >= run["settle_s"]
+    edges = sorted({cy + hy for _, cy, hy, _ in run["slabs"]})[:-1]
+    worst = 0.0
+    for edge in edges:
+        near = moving & (np.abs(run["y_m"] - edge) <= window_m)
+        if near.any():
+            worst = max(worst, float(np.abs(run["force_n"][near] - force_n).max()))
+    return worst
+
+
+def run_continuous(
+    robot: str = "panda",
+    methods: Sequence[str] = METHODS,
+    forces_n: Sequence[float] = CONTINUOUS_FORCES_N,
+    runs: int = 4,
+    out_dir: Path | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    span_m: float = _EDGE_Y_M,
+) -> dict[str, Any]:
+    """000 sec 4.2.2: the four slabs crossed at each F_des by each method, `runs` times.
+
+    Returns:
+        {"table3": [{"method", "material", "f_des_n", "median_n", "sd_n"}], "paper_table3",
+        "max_fluctuation_n": {METHOD: N}, "max_impact_n": {METHOD: N} (the crossing's peak
+        force), "approach_peak_n": {METHOD: N}, "avg_force_error_n":
+        {METHOD: N}, "max_impact_reduction", "avg_force_error_reduction", "mpc_solve_us":
+        {"p50", "p99"}, "plots": [PATHS]}; reductions are fractions of the better baseline's.
+    """
+    for m in methods:
+        if m not in METHODS:
+            raise ValueError(f"seed000-continuous: method {m!r}; use one of {', '.join(METHODS)}")
+    if runs < 1:
+        raise ValueError(f"seed000-continuous: runs must be >= 1, got {runs}")
+    model = load_robot(RobotConfig(name=robot))
+    total = len(methods) * len(forces_n) * runs
+    table, fluct, impact, approach, error, solve, traces = [], {}, {}, {}, {}, [], {}
+    done = 0
+    for method in methods:
+        for f_des in forces_n:
+            per_material: dict[str, list[np.ndarray]] = {}
+            for r in range(runs):
+                run = run_crossing(
+                    model, robot, method, f_des, seed=r, start_y_m=-span_m, end_y_m=span_m
+                )
+                for material, forces in _segments(run).items():
+                    per_material.setdefault(material, []).append(forces)
+                fluct[method] = max(fluct.get(method, 0.0), _crossing_fluctuation(run, f_des))
+                moving = run["t_s"] >= run["settle_s"]
+                contact = run["force_n"] > 0.0
+                # The crossing's peak: the approach's (the same bounded descent for every law,
+                # before any contact is known) is reported apart.
+                impact[method] = max(impact.get(method, 0.0), float(run["force_n"][moving].max()))
+                approach[method] = max(
+                    approach.get(method, 0.0), float(run["force_n"][~moving].max())
+                )
+                err = np.abs(run["force_n"][moving & contact] - f_des)
+                error.setdefault(method, []).append(float(err.mean()) if err.size else np.nan)
+                solve += run["solve_us"]
+                if r == 0:
+                    traces[(method, f_des)] = run
+                done += 1
+                if progress is not None:
+                    progress(done, total)
+            for material, chunks in per_material.items():
+                forces = np.concatenate(chunks)
+                table.append(
+                    {
+                        "method": method,
+                        "material": material,
+                        "f_des_n": f_des,
+                        "median_n": float(np.median(forces)) if forces.size else float("nan"),
+                        "sd_n": float(np.std(forces)) if forces.size else float("nan"),
+                    }
+                )
+    avg_error = {m: float(np.nanmean(v)) for m, v in error.items()}
+    baselines = [m for m in methods if m != "mpc"]
+    result: dict[str, Any] = {
+        "experiment": "seed000-continuous",
+        "robot": robot,
+        "runs": runs,
+        "speed_m_s": CROSS_SPEED_M_S,
+        "table3": table,
+        "paper_table3": paper_table3(),
+        "max_fluctuation_n": fluct,
+        "max_impact_n": impact,
+        "approach_peak_n": approach,
+        "avg_force_error_n": avg_error,
+        "paper": {
+            "max_fluctuation_n": {"mpc": 2.0, "baselines": 4.0},
+            "max_impact_reduction": 0.50,
+            "avg_force_error_reduction": 0.42,
+        },
+        "plots": [],
+    }
+    if "mpc" in methods and baselines:
+        best_impact = min(impact[m] for m in baselines)
+        best_error = min(avg_error[m] for m in baselines)
+        result["max_impact_reduction"] = 1.0 - impact["mpc"] / best_impact
+        result["avg_force_error_reduction"] = 1.0 - avg_error["mpc"] / best_error
+    if solve:
+        p50, p99 = np.percentile(solve, (50.0, 99.0))
+        result["mpc_solve_us"] = {"p50": float(p50), "p99": float(p99), "solves": len(solve)}
+    if out_dir is not None:
+        result["plots"] = [_plot_continuous(traces, methods, forces_n, out_dir)]
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "seed000-continuous.json").write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+def _plot_continuous(traces, methods, forces_n, out_dir: Path) -> str:
+    """000 Fig 6: the contact force (and the MPC's stiffness) across the slabs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(len(forces_n), 1, figsize=(9, 2.8 * len(forces_n)), squeeze=False)
+    for ax, f_des in zip(axes[:, 0], forces_n, strict=True):
+        for method in methods:
+            run = traces[(method, f_des)]
+            moving = run["t_s"] >= run["settle_s"]
+            ax.plot(run["y_m"][moving], run["force_n"][moving], lw=0.8, label=method)
+        for _, cy, hy, material in traces[(methods[0], f_des)]["slabs"]:
+            ax.axvline(cy + hy, color="grey", lw=0.5, ls=":")
+            ax.text(
+                cy,
+                0.05,
+                material,
+                transform=ax.get_xaxis_transform(),
+                ha="center",
+                fontsize=7,
+                color="grey",
+            )
+        ax.axhline(f_des, color="k", lw=0.6, ls="--")
+        ax.set_ylabel("normal force (N)")
+        ax.set_ylim(0, 2.2 * f_des)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=7)
+    axes[-1, 0].set_xlabel("tool y (m): wood | silica gel | foam | sponge")
+    fig.suptitle("seed000 continuous contact: crossing the four materials")
+    fig.tight_layout()
+    path = out_dir / "seed000-continuous.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)

@@ -44,13 +44,14 @@ class Seed001Case:
     Args:
         surface: "inclined" or "curved".
         length_m: how far the reference moves along +x before it returns.
-        settle_s: the hold at the start (approach and force build-up; not scored).
+        settle_s: the hold at the start (the 2.5 s approach and the force build-up; not scored).
         robot: the slave robot.
     """
 
     surface: str = "inclined"
     length_m: float = 0.06
-    settle_s: float = 3.0
+    # The demand starts at the tool, 5 cm over the surface, and descends at 2 cm/s.
+    settle_s: float = 5.0
     robot: str = "panda"
 
 

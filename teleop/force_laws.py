@@ -1,0 +1,250 @@
+"""Force laws for the hybrid controller's normal amendment: 000's MPC and its two baselines.
+
+Each law turns the measurements of one outer period into the depth e of the demand below the
+reference along the normal (the hybrid controller then executes x_d = x_r + e n_in):
+
+- "mpc" (000 eq 15-16, as a linear MPC solved as a QP by OSQP, the documented alternative to
+  CasADi + IPOPT): over a horizon of N periods, the force F_j = F_{j-1} + lam (k_eff (e_j - e0)
+  - F_{j-1}) predicted with the EKF's stiffness k (in series with the inner loop's own), costs on
+  force error, demand speed and the depth the stiffness implies for F_d, hard bounds
+  F_j <= F_max (eq 16's force constraint), |e_j - e_{j-1}| <= v_max T and e_j >= e0 - 2 mm.
+- "gape" (000 sec 4.2.2 (ii)): the EKF's contact position and stiffness, F = k d, and an
+  integral force law whose gain is scheduled by 1/k (variable impedance).
+- "cfe" (000 sec 4.2.2 (i), "contact force estimation + position control"): the depth at which
+  the Hertz model (eq 11) of the material under the tool gives F_d, d = (3 F_d / (4 E R^1/2))^2/3,
+  held by position control from the contact point (no force feedback).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import osqp
+from scipy import sparse
+
+FORCE_LAWS = ("impedance", "mpc", "gape", "cfe")
+
+
+@dataclass(frozen=True)
+class MpcConfig:
+    """The MPC's horizon, weights and bounds.
+
+    Args:
+        horizon: N, periods predicted.
+        force_weight: Q_f, per N^2.
+        speed_weight: Q_w, per (m/s)^2 of the demand.
+        position_weight: Q_p, per m^2 off the depth k implies for F_d.
+        max_force_n: F_max (eq 16), hard.
+        max_speed_m_s: the demand's speed bound, hard.
+        lag_bandwidth_hz: the force follows the demand through the inner loop as a first-order
+            lag of this bandwidth.
+    """
+
+    horizon: int = 10
+    force_weight: float = 1.0
+    speed_weight: float = 2e-3
+    position_weight: float = 0.0
+    max_force_n: float = 25.0
+    max_speed_m_s: float = 0.02
+    lag_bandwidth_hz: float = 8.0
+
+
+@dataclass(frozen=True)
+class LawInput:
+    """What a force law reads each period.
+
+    Attributes:
+        force_n: the measured normal force the tool exerts (sensor).
+        depth_m: the tool's depth past the contact point along the normal (0 before contact).
+        stiffness_n_per_m: the EKF's contact stiffness (nan before contact).
+        loop_stiffness_n_per_m: the inner position loop's own stiffness along the normal.
+        hertz_depth_m: the depth at which eq 11 of the material under the tool gives F_d (cfe).
+    """
+
+    force_n: float
+    depth_m: float
+    stiffness_n_per_m: float
+    loop_stiffness_n_per_m: float
+    hertz_depth_m: float
+
+
+@dataclass
+class MpcSolver:
+    """Holds OSQP (a class: it owns the solver's workspace) and the solve times."""
+
+    config: MpcConfig
+    solve_us: list[float] = field(default_factory=list)
+    failures: int = 0
+    _solver: Any = None
+    _nnz: tuple[int, int] = (-1, -1)
+
+    def solve(
+        self, e0: float, force_n: float, k_eff: float, desired_n: float, period_s: float
+    ) -> float:
+        """The first depth of the optimal plan (falls back to e0 when OSQP fails)."""
+        c = self.config
+        n = c.horizon
+        lam = 1.0 - math.exp(-2.0 * math.pi * c.lag_bandwidth_hz * period_s)
+        # F = G e + g: the lag recursion unrolled; the force would vanish at e_zero.
+        e_zero = e0 - force_n / k_eff
+        G = np.zeros((n, n))
+        g = np.zeros(n)
+        decay = 1.0 - lam
+        for j in range(n):
+            g[j] = decay ** (j + 1) * force_n
+            for i in range(j + 1):
+                G[j, i] = lam * decay ** (j - i) * k_eff
+            g[j] -= G[j, : j + 1].sum() * e_zero
+        D = np.eye(n) - np.eye(n, k=-1)  # e_j - e_{j-1}, with e_0 fixed
+        d0 = np.zeros(n)
+        d0[0] = e0
+        e_target = e_zero + desired_n / k_eff
+        qf, qw, qp = c.force_weight, c.speed_weight / period_s**2, c.position_weight
+        P = 2.0 * (qf * G.T @ G + qw * D.T @ D + qp * np.eye(n))
+        q = 2.0 * (qf * G.T @ (g - desired_n) - qw * D.T @ d0 - qp * e_target * np.ones(n))
+        step = c.max_speed_m_s * period_s
+        A = np.vstack([G, D, np.eye(n)])
+        lower = np.concatenate([np.full(n, -np.inf), -step + d0, np.full(n, e_zero - 0.002)])
+        upper = np.concatenate([c.max_force_n - g, step + d0, np.full(n, np.inf)])
+        t0 = time.perf_counter()
+        P_csc = sparse.csc_matrix(np.triu(P))
+        A_csc = sparse.csc_matrix(A)
+        solver = self._solver
+        if solver is None or P_csc.nnz != self._nnz[0] or A_csc.nnz != self._nnz[1]:
+            solver = osqp.OSQP()
+            solver.setup(
+                P_csc,
+                q,
+                A_csc,
+                lower,
+                upper,
+                verbose=False,
+                eps_abs=1e-7,
+                eps_rel=1e-7,
+                polishing=False,
+                warm_starting=True,
+            )
+            self._solver, self._nnz = solver, (P_csc.nnz, A_csc.nnz)
+        else:  # the same sparsity every period: update the numbers, keep the factorisation's
+            solver.update(Px=P_csc.data, Ax=A_csc.data, q=q, l=lower, u=upper)
+        result = solver.solve(raise_error=False)  # a failure is handled below
+        self.solve_us.append(1e6 * (time.perf_counter() - t0))
+        x = result.x
+        if result.info.status_val not in (1, 2) or x is None or not np.all(np.isfinite(x)):
+            # Infeasible: the force is above F_max by more than the speed bound can undo within
+            # the horizon (an impact). Back off as fast as allowed, or hold when below F_d.
+            self.failures += 1
+            return e0 - step if force_n > desired_n else e0
+        return float(x[0])
+
+
+@dataclass(frozen=True)
+class LawState:
+    """The integral laws' memory (gape)."""
+
+    e_m: float = 0.0
+
+
+def effective_stiffness(k_contact: float, k_loop: float) -> float:
+    """The contact and the inner loop in series."""
+    if not (k_contact > 0 and math.isfinite(k_contact)):
+        return k_loop
+    return 1.0 / (1.0 / k_contact + 1.0 / k_loop)
+
+
+def gape_step(
+    state: LawState,
+    inp: LawInput,
+    desired_n: float,
+    period_s: float,
+    time_constant_s: float,
+    max_speed_m_s: float,
+) -> tuple[LawState, float]:
+    """GaPE: F = k d from the EKF, e += (T / tau) (F_d - F) / k_eff (a 1/k-scheduled integral)."""
+    k = effective_stiffness(inp.stiffness_n_per_m, inp.loop_stiffness_n_per_m)
+    force = (
+        inp.stiffness_n_per_m * inp.depth_m if math.isfinite(inp.stiffness_n_per_m) else inp.force_n
+    )
+    step = (period_s / time_constant_s) * (desired_n - force) / k
+    limit = max_speed_m_s * period_s
+    e = state.e_m + min(max(step, -limit), limit)
+    return LawState(e), e
+
+
+class ContactEstimator:
+    """Runs the stiffness EKF every tick once the tool touches, for the "mpc" and "gape" laws,
+    and forms each period's `LawInput`. Owns the EKF state, the contact geometry, the MPC's
+    solver and the noise generator of the simulated joint-torque sensor.
+
+    Args:
+        robot: the slave.
+        mpc: the MPC settings.
+        ekf: the EKF settings.
+        joint_bandwidth_hz: the inner loop's bandwidth (its stiffness along the normal).
+        seed: the torque-sensor noise seed.
+    """
+
+    def __init__(
+        self, robot, mpc: MpcConfig, ekf, joint_bandwidth_hz: float, seed: int = 0
+    ) -> None:
+        import pinocchio as pin
+
+        self._pin = pin
+        self.robot, self.ekf_config = robot, ekf
+        self.mpc = MpcSolver(mpc)
+        self.data = robot.model.createData()
+        self.rng = np.random.default_rng(seed)
+        self.omega = 2.0 * math.pi * joint_bandwidth_hz
+        self.geometry = None
+        self.state = None
+        self.material = None
+
+    def update(self, dyn, tau_prev: np.ndarray | None, sensed, dt_s: float) -> None:
+        """One EKF step for the tick that just ended (its torque, the force sensed after it)."""
+        from haptics.stiffness_ekf import ContactGeometry, ekf_init, ekf_step
+
+        if self.geometry is None:
+            if sensed is None or not (sensed.in_contact and sensed.normal_force_n > 0.5):
+                return
+            n = np.array(sensed.normal_world)
+            point = np.array(sensed.point_world_m) + self.robot.tool_radius_m * n
+            self.geometry = ContactGeometry(n, point)
+            self.state = ekf_init(dyn.q, dyn.qd, self.ekf_config)
+            return
+        if tau_prev is None:
+            return
+        cfg = self.ekf_config
+        J = dyn.J[:3]
+        tau_ext = J.T @ sensed.force_world_n + cfg.obs_tau_std_nm * self.rng.standard_normal(
+            dyn.q.shape[0]
+        )
+        q_meas = dyn.q + cfg.obs_q_std_rad * self.rng.standard_normal(dyn.q.shape[0])
+        self.state = ekf_step(
+            self.state, self.robot, self.data, tau_prev, q_meas, tau_ext, self.geometry, cfg, dt_s
+        )
+
+    def law_input(self, dyn, sensed, s_n: np.ndarray, material, desired_n: float) -> LawInput:
+        """The period's measurements for the force laws."""
+        force = 0.0 if sensed is None else float(-sensed.force_world_n @ s_n)
+        depth = 0.0
+        if self.geometry is not None:
+            depth = max(
+                0.0, float((self.geometry.point_m - dyn.p_world_tool) @ self.geometry.normal)
+            )
+        k = float("nan") if self.state is None else self.state.stiffness_n_per_m
+        A_v = dyn.A[:3, :3]
+        lam_nn = 1.0 / max(float(s_n @ A_v @ s_n), 1e-9)
+        # Off the surface for a moment (a rigid material at a few micrometres' depth flickers),
+        # the material is the last one touched.
+        material = material if material is not None else self.material
+        self.material = material
+        hertz_depth = 0.0
+        if material is not None:
+            e_star = material.effective_modulus_pa
+            r = self.robot.tool_radius_m
+            hertz_depth = (3.0 * desired_n / (4.0 * e_star * math.sqrt(r))) ** (2.0 / 3.0)
+        return LawInput(force, depth, k, lam_nn * self.omega**2, hertz_depth)

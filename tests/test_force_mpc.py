@@ -1,0 +1,70 @@
+"""Paper 000's force-position MPC (eq 15-16 as a QP) and its crossing of the four materials."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from scene.robots import RobotModel
+from teleop.experiments.seed000 import paper_table3, run_crossing
+from teleop.force_laws import MpcConfig, MpcSolver, effective_stiffness
+
+
+def test_the_mpc_settles_on_the_desired_force_for_any_stiffness() -> None:
+    # A plant that is exactly the MPC's model with no lag (F = k d): from no force the plan
+    # reaches F_d, and across a 100x stiffness range the force never passes F_max.
+    for k in (500.0, 5e3, 5e4):
+        mpc = MpcSolver(MpcConfig(max_force_n=12.0, lag_bandwidth_hz=1e6))
+        depth, peak = 0.0, 0.0
+        for _ in range(400):
+            depth = mpc.solve(depth, k * max(depth, 0.0), k, 10.0, 0.004)
+            peak = max(peak, k * max(depth, 0.0))
+        assert k * depth == pytest.approx(10.0, rel=0.02), k
+        assert peak <= 12.0 + 1e-6 and mpc.failures == 0
+
+
+def test_the_mpc_bound_holds_when_the_surface_gets_stiffer() -> None:
+    # Pressing 10 N on 1000 N/m, the stiffness jumps to 20000 N/m (sponge to wood, backwards):
+    # the force is far over F_max at once (the depth was set for the soft one); the MPC backs
+    # off at its speed bound every period, and once under F_max it stays under.
+    config = MpcConfig(max_force_n=15.0, lag_bandwidth_hz=1e6)
+    mpc = MpcSolver(config)
+    depth = 0.01
+    forces, depths = [], []
+    for j in range(300):
+        k = 1000.0 if j < 50 else 20000.0
+        depth = mpc.solve(depth, k * depth, k, 10.0, 0.004)
+        forces.append(k * depth)
+        depths.append(depth)
+    forces = np.array(forces)
+    step = config.max_speed_m_s * 0.004
+    over = np.nonzero(forces[50:] > 15.0)[0] + 50
+    assert np.allclose(np.diff(np.array(depths)[over]), -step)  # backing off at full speed
+    after = forces[over[-1] + 1 :]
+    assert after.size and after.max() <= 15.0 + 1e-6 and after[-1] == pytest.approx(10.0, 0.02)
+
+
+def test_effective_stiffness_is_the_series_of_contact_and_loop() -> None:
+    assert effective_stiffness(1000.0, 1000.0) == pytest.approx(500.0)
+    assert effective_stiffness(float("nan"), 2e4) == 2e4
+
+
+def test_the_mpc_respects_f_max_crossing_from_wood_to_sponge(panda: RobotModel) -> None:
+    run = run_crossing(panda, "panda", "mpc", 12.0, max_force_n=16.0)
+    moving = run["t_s"] >= run["settle_s"]
+    crossed = {b for b, m in zip(run["body"], moving, strict=True) if m and b}
+    assert {"slab_0_wood", "slab_3_sponge"} <= crossed
+    force = run["force_n"][moving]
+    # The bound is on the MPC's prediction with its estimated stiffness: the measured peak may
+    # pass it by what the model misses at an edge (the inner loop's lag), here within 15 %.
+    assert force.max() <= 16.0 * 1.15, force.max()
+    assert np.median(force[force > 0]) == pytest.approx(12.0, rel=0.15)
+    assert run["solve_us"], "the MPC never ran"
+
+
+def test_the_paper_table3_is_encoded_as_printed() -> None:
+    rows = {(r["method"], r["material"], r["f_des_n"]): r for r in paper_table3()}
+    assert len(rows) == 3 * 4 * 2
+    # S1-S4 averages of 000 Table 3, e.g. "Ours", wood, 5 N: 4.96, 4.97, 4.97, 4.97.
+    assert rows[("mpc", "wood", 5.0)]["median_n"] == pytest.approx(4.9675)
+    assert rows[("cfe", "sponge", 15.0)]["sd_n"] == pytest.approx((0.70 + 0.62 + 0.69 + 0.64) / 4)
