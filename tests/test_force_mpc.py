@@ -68,3 +68,29 @@ def test_the_paper_table3_is_encoded_as_printed() -> None:
     # S1-S4 averages of 000 Table 3, e.g. "Ours", wood, 5 N: 4.96, 4.97, 4.97, 4.97.
     assert rows[("mpc", "wood", 5.0)]["median_n"] == pytest.approx(4.9675)
     assert rows[("cfe", "sponge", 15.0)]["sd_n"] == pytest.approx((0.70 + 0.62 + 0.69 + 0.64) / 4)
+
+
+def test_seed000_continuous_small_has_the_documented_keys(tmp_path) -> None:
+    from teleop.experiments.seed000 import run_continuous
+
+    result = run_continuous(
+        "panda", ("mpc", "gape"), (10.0,), runs=1, out_dir=tmp_path, span_m=0.03
+    )
+    assert set(result) >= {
+        "table3",
+        "max_fluctuation_n",
+        "max_impact_reduction",
+        "avg_force_error_reduction",
+        "plots",
+        "paper_table3",
+        "mpc_solve_us",
+    }
+    rows = {(r["method"], r["material"]) for r in result["table3"]}
+    assert ("mpc", "silica_gel") in rows and ("gape", "foam") in rows
+    mpc_rows = [
+        r for r in result["table3"] if r["method"] == "mpc" and r["median_n"] == r["median_n"]
+    ]
+    assert mpc_rows and all(abs(r["median_n"] - 10.0) < 2.5 for r in mpc_rows), mpc_rows
+    assert (tmp_path / "seed000-continuous.png").stat().st_size > 10_000
+    with pytest.raises(ValueError, match="method 'pid'"):
+        run_continuous("panda", ("pid",))

@@ -121,7 +121,7 @@ def _parser() -> argparse.ArgumentParser:
         default=0.06,
         metavar="M",
         help="seed001: how far the reference runs along +x before it returns (default 0.06 m "
-        "at 001's 5 mm/s: 27 s simulated)",
+        "at 001's 5 mm/s: 29 s simulated)",
     )
     experiment.add_argument(
         "--hold",

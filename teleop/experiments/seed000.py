@@ -531,13 +531,15 @@ def run_continuous(
                     progress(done, total)
             for material, chunks in per_material.items():
                 forces = np.concatenate(chunks)
+                if not forces.size:  # a short traverse that never reached this slab's middle
+                    continue
                 table.append(
                     {
                         "method": method,
                         "material": material,
                         "f_des_n": f_des,
-                        "median_n": float(np.median(forces)) if forces.size else float("nan"),
-                        "sd_n": float(np.std(forces)) if forces.size else float("nan"),
+                        "median_n": float(np.median(forces)),
+                        "sd_n": float(np.std(forces)),
                     }
                 )
     avg_error = {m: float(np.nanmean(v)) for m, v in error.items()}
