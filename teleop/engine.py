@@ -92,6 +92,8 @@ _FIELDS: tuple[tuple[str, int], ...] = (
     ("estimated_force_n", 3),
     ("predicted_normal", 3),
     ("controller_mode", 1),
+    ("stiffness_n_per_m", 1),
+    ("stiffness_std_n_per_m", 1),
 )
 LAYOUT: dict[str, tuple[int, int]] = {}
 _offset = 0
@@ -223,6 +225,8 @@ def _snapshot_values(s: StepSnapshot, robot_index: int) -> dict[str, Any]:
         "model": MODELS.index(s.render.model),
         "estimated_force_n": s.estimated_force_world_n,
         "predicted_normal": s.predicted_normal,
+        "stiffness_n_per_m": s.stiffness_n_per_m,
+        "stiffness_std_n_per_m": s.stiffness_std_n_per_m,
     }
 
 

@@ -105,6 +105,10 @@ class StepSnapshot:
     estimated_force_world_n: np.ndarray = field(default_factory=lambda: _ZERO3)
     predicted_normal: np.ndarray = field(default_factory=lambda: _ZERO3)
     amendment_m: float = 0.0
+    # With the "mpc" or "gape" force law: the EKF's contact stiffness and its SD (000; nan
+    # before the first contact).
+    stiffness_n_per_m: float = float("nan")
+    stiffness_std_n_per_m: float = float("nan")
 
 
 def _raw_array(raw: object) -> np.ndarray:
@@ -411,12 +415,23 @@ class Session:
             estimated_force_world_n=_frozen(np.array(self._estimated, dtype=float)),
             predicted_normal=_ZERO3 if self._hybrid is None else _frozen(self._hybrid.s_n.copy()),
             amendment_m=0.0 if self._hybrid is None else self._hybrid.e_m,
+            **self._stiffness(),
         )
         self.step_index += 1
         t8 = clock()
         stage[0], stage[1], stage[2], stage[3] = t1 - t0, t2 - t1, t3 - t2, t4 - t3
         stage[4], stage[5], stage[6], stage[7] = t5 - t4, t6 - t5, t7 - t6, t8 - t7
         return snapshot
+
+    def _stiffness(self) -> dict[str, float]:
+        """The EKF's stiffness estimate for the snapshot (nan without one)."""
+        estimator = getattr(self, "contact_estimator", None)
+        if estimator is None or estimator.state is None:
+            return {}
+        return {
+            "stiffness_n_per_m": estimator.state.stiffness_n_per_m,
+            "stiffness_std_n_per_m": estimator.state.stiffness_std_n_per_m,
+        }
 
     def _hybrid_control(self, dyn: SlaveDynamics, reference_m: np.ndarray) -> ControlOutput:
         """001's controller: the outer loop every period, the joint position loop every tick.

@@ -211,6 +211,7 @@ def test_the_normal_force_assist_holds_the_force_in_the_engine() -> None:
                 "teleop.controller.mode": "hybrid_force",
                 "haptics.sensorless.enabled": True,
                 "teleop.controller.hybrid.desired_force_n": 20.0,
+                "teleop.controller.hybrid.force_law": "mpc",  # 000's MPC on the EKF's stiffness
             },
         )
         _wait_value(engine, "controller_mode", lambda v: v == 1.0, 30)
@@ -222,7 +223,10 @@ def test_the_normal_force_assist_holds_the_force_in_the_engine() -> None:
             snap = engine.snapshot()
             if k >= 80:
                 forces.append(np.linalg.norm(field(snap, "contact_force_n")))
-        estimated = np.linalg.norm(field(engine.snapshot(), "estimated_force_n"))
+        snap = engine.snapshot()
+        estimated = np.linalg.norm(field(snap, "estimated_force_n"))
+        stiffness = field(snap, "stiffness_n_per_m")[0]
         assert engine.poll_error() is None
+    assert 1e4 < stiffness <= 1e7  # the EKF's estimate of the rigid block, in the page's plot
     assert abs(float(np.median(forces)) - 20.0) < 4.0, np.median(forces)
     assert abs(estimated - 20.0) < 6.0

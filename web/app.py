@@ -304,6 +304,13 @@ class TeleopApp:
             fd = self.fd_slider = gui.add_slider(
                 "F_d (N)", 5.0, 50.0, 1.0, cfg.teleop.controller.hybrid.desired_force_n
             )
+            law = gui.add_dropdown(
+                "Force law",
+                ("impedance", "mpc", "gape", "cfe"),
+                initial_value=cfg.teleop.controller.hybrid.force_law,
+                hint="impedance: 001 eq 22-23; mpc: 000's MPC on the EKF's stiffness; gape and "
+                "cfe: 000's baselines (the page plots the EKF's stiffness with mpc and gape)",
+            )
         with gui.add_folder("Rendering"):
             self.model_dropdown = gui.add_dropdown(
                 "Contact model", CONTACT_MODEL_CHOICES, initial_value=cfg.haptics.contact_model
@@ -329,7 +336,7 @@ class TeleopApp:
             self.play_path = gui.add_text("Play file", "scenarios/press_block.toml")
             play = gui.add_button("Play script or recording")
         self.plot = gui.add_uplot(
-            data=tuple(np.zeros(2) for _ in range(7)),
+            data=tuple(np.zeros(2) for _ in range(8)),
             series=(
                 uplot.Series(label="t (s)"),
                 uplot.Series(label="normal N", stroke="red"),
@@ -339,6 +346,8 @@ class TeleopApp:
                 # The slave's contact force, true (simulation) and estimated (sensorless, 001).
                 uplot.Series(label="|F| true N", stroke="black"),
                 uplot.Series(label="|F| estimated N", stroke="purple"),
+                # 000's EKF contact stiffness (mpc and gape force laws), in kN/m.
+                uplot.Series(label="k kN/m", stroke="brown"),
             ),
             title="forces",
             aspect=1.6,
@@ -401,6 +410,7 @@ class TeleopApp:
             return lambda _: put(("set", {key: getter()}))
 
         fd.on_update(setting("teleop.controller.hybrid.desired_force_n", lambda: float(fd.value)))
+        law.on_update(setting("teleop.controller.hybrid.force_law", lambda: law.value))
 
         self.model_dropdown.on_update(
             setting("haptics.contact_model", lambda: self.model_dropdown.value)
@@ -623,10 +633,14 @@ class TeleopApp:
         if f("controller_mode"):
             est = float(np.linalg.norm(snap_field(snap, "estimated_force_n")))
             true = float(np.linalg.norm(snap_field(snap, "contact_force_n")))
-            lines.append(
+            line = (
                 f"normal-force assist: F_d {self.fd_slider.value:g} N; contact force estimated "
                 f"{est:.1f} N, true {true:.1f} N"
             )
+            k = f("stiffness_n_per_m")
+            if np.isfinite(k):
+                line += f"; stiffness {k:.0f} +- {f('stiffness_std_n_per_m'):.0f} N/m (EKF)"
+            lines.append(line)
         if f("recording"):
             lines.append(f"recording to `{self.engine.info.get('path', '?')}`")
         if self._script is not None:
@@ -705,6 +719,7 @@ class TeleopApp:
                 f("ramp")[0],
                 float(np.linalg.norm(f("contact_force_n"))),
                 float(np.linalg.norm(f("estimated_force_n"))),
+                float(np.nan_to_num(1e-3 * f("stiffness_n_per_m")[0])),
             )
         )
         columns = np.array(self._history).T
