@@ -132,6 +132,23 @@ def _evaluate(
     )
 
 
+def impedance_force_n(
+    mass_kg: float,
+    stiffness_n_per_m: float,
+    delta: float,
+    x_err_m: float,
+    xd_err_m_s: float,
+    xdd_err_m_s2: float = 0.0,
+) -> float:
+    """000 eq 9: F_p = M x~'' + K_+ x~ + delta sqrt(K_+) x~' along one axis, with the estimated
+    stiffness K_+ (the impedance the EKF's estimate implies for a position error x~)."""
+    return (
+        mass_kg * xdd_err_m_s2
+        + stiffness_n_per_m * x_err_m
+        + delta * math.sqrt(max(stiffness_n_per_m, 0.0)) * xd_err_m_s
+    )
+
+
 def semi_implicit_step(
     robot: RobotModel,
     data: pin.Data,

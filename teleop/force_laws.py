@@ -8,8 +8,9 @@ reference along the normal (the hybrid controller then executes x_d = x_r + e n_
   - F_{j-1}) predicted with the EKF's stiffness k (in series with the inner loop's own), costs on
   force error, demand speed and the depth the stiffness implies for F_d, hard bounds
   F_j <= F_max (eq 16's force constraint), |e_j - e_{j-1}| <= v_max T and e_j >= e0 - 2 mm.
-- "gape" (000 sec 4.2.2 (ii)): the EKF's contact position and stiffness, F = k d, and an
-  integral force law whose gain is scheduled by 1/k (variable impedance).
+- "gape" (000 sec 4.2.2 (ii)): the EKF's contact position and stiffness give the force by the
+  impedance of eq 9 (F_p = M x~'' + K x~ + delta sqrt(K) x~' with x~ the depth past the contact
+  point), and an integral force law whose gain is scheduled by 1/k (variable impedance).
 - "cfe" (000 sec 4.2.2 (i), "contact force estimation + position control"): the depth at which
   the Hertz model (eq 11) of the material under the tool gives F_d, d = (3 F_d / (4 E R^1/2))^2/3,
   held by position control from the contact point (no force feedback).
@@ -61,6 +62,7 @@ class LawInput:
         force_n: the measured normal force the tool exerts (sensor).
         depth_m: the tool's depth past the contact point along the normal (0 before contact).
         stiffness_n_per_m: the EKF's contact stiffness (nan before contact).
+        impedance_force_n: 000 eq 9 with that stiffness at the depth and its rate (gape).
         loop_stiffness_n_per_m: the inner position loop's own stiffness along the normal.
         hertz_depth_m: the depth at which eq 11 of the material under the tool gives F_d (cfe).
     """
@@ -70,6 +72,7 @@ class LawInput:
     stiffness_n_per_m: float
     loop_stiffness_n_per_m: float
     hertz_depth_m: float
+    impedance_force_n: float = float("nan")
 
 
 @dataclass
@@ -247,4 +250,10 @@ class ContactEstimator:
             e_star = material.effective_modulus_pa
             r = self.robot.tool_radius_m
             hertz_depth = (3.0 * desired_n / (4.0 * e_star * math.sqrt(r))) ** (2.0 / 3.0)
-        return LawInput(force, depth, k, lam_nn * self.omega**2, hertz_depth)
+        impedance = float("nan")
+        if self.geometry is not None and math.isfinite(k):
+            from haptics.stiffness_ekf import impedance_force_n
+
+            rate = -float(self.geometry.normal @ dyn.v_world_tool[:3])  # the depth's rate
+            impedance = impedance_force_n(lam_nn, k, self.ekf_config.delta, depth, rate)
+        return LawInput(force, depth, k, lam_nn * self.omega**2, hertz_depth, impedance)

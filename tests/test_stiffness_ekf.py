@@ -13,6 +13,7 @@ from haptics.stiffness_ekf import (
     EkfConfig,
     ekf_init,
     ekf_step,
+    impedance_force_n,
     linearise,
     semi_implicit_step,
 )
@@ -101,3 +102,9 @@ def test_seed000_palpation_follows_the_muscle(tmp_path) -> None:
     relaxed, contracted, back = (p["estimate_n_per_m"] for p in result["phases"])
     assert contracted > 4 * relaxed and back == pytest.approx(relaxed, rel=0.2)
     assert all(p["settle_s"] < 0.5 for p in result["phases"][1:])
+
+
+def test_000_eq9_impedance_with_the_estimated_stiffness_by_hand() -> None:
+    # M = 2 kg, K_+ = 10000 N/m, delta = 0.5: x~ = 2 mm, x~' = 0.01 m/s, x~'' = 0.5 m/s^2
+    # F_p = 2 * 0.5 + 10000 * 0.002 + 0.5 * 100 * 0.01 = 1 + 20 + 0.5 = 21.5 N
+    assert impedance_force_n(2.0, 1e4, 0.5, 0.002, 0.01, 0.5) == pytest.approx(21.5)
