@@ -18,9 +18,6 @@ from scene.contact import ContactRecord
 from scene.materials import get_material
 from scene.robots import RobotModel, load_robot, tool_pose
 from scene.world import PhysicsWorld
-
-if TYPE_CHECKING:
-    from teleop.haptic_surface import HapticSurface
 from teleop.config import Config
 from teleop.control import ControlOutput, ImpedanceGains, cartesian_impedance
 from teleop.events import (
@@ -49,6 +46,10 @@ from teleop.master.device import (
 from teleop.master.filters import motion_filter
 from teleop.master.mapping import FixedMapping, map_step, mapping_init
 from teleop.master.sources import MasterSource, press_slide_path
+
+if TYPE_CHECKING:
+    from teleop.force_laws import ContactEstimator
+    from teleop.haptic_surface import HapticSurface
 
 FADE_S = 0.05  # a hold fades the feedback to zero within this time
 CONTROLLER_MODES = ("impedance", "hybrid_force")
@@ -149,6 +150,8 @@ class Session:
         # Everything that can refuse the configuration runs before the pybullet client exists.
         self._gains = ImpedanceGains.from_config(teleop.controller)
         self._hybrid: HybridState | None = None
+        # The stiffness EKF and the MPC's solver, for the "mpc" and "gape" force laws.
+        self.contact_estimator: ContactEstimator | None = None
         if teleop.controller.mode not in CONTROLLER_MODES:
             raise ValueError(
                 f"teleop.controller: mode={teleop.controller.mode!r}; use one of "
@@ -425,7 +428,7 @@ class Session:
 
     def _stiffness(self) -> dict[str, float]:
         """The EKF's stiffness estimate for the snapshot (nan without one)."""
-        estimator = getattr(self, "contact_estimator", None)
+        estimator = self.contact_estimator
         if estimator is None or estimator.state is None:
             return {}
         return {
@@ -442,7 +445,7 @@ class Session:
         h = self._hybrid
         assert h is not None
         cfg = self.config.teleop.controller.hybrid
-        estimator = getattr(self, "contact_estimator", None)
+        estimator = self.contact_estimator
         if estimator is not None:
             estimator.update(dyn, self._tau_prev, self._sensed, self.dt_s)
         if h.tick % self._period_ticks == 0:

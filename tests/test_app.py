@@ -59,3 +59,23 @@ def test_scripts_and_recordings_load_as_playables(tmp_path) -> None:
     assert recording.duration_s == 3.0 and recording.events[0][1].kind == "obstacle"
     with pytest.raises(ValueError, match=r"nothing\.mcap"):
         load_playable(str(tmp_path / "nothing.mcap"))
+
+
+def test_cloud_colours_by_height_and_by_material() -> None:
+    import numpy as np
+    import pytest
+
+    from scene.materials import get_material
+    from web.app import cloud_colours
+
+    pts = np.array([[0.0, 0.0, 0.1], [0.0, 0.0, 0.2], [0.0, 0.0, 0.3]])
+    by_height = cloud_colours(pts, np.zeros(3, int), ["wood"], "height")
+    assert by_height.shape == (3, 3) and by_height.dtype == np.uint8
+    assert not np.array_equal(by_height[0], by_height[2])  # the ramp spans the heights
+    by_material = cloud_colours(pts, np.array([0, 1, 1]), ["wood", ""], "material")
+    np.testing.assert_array_equal(
+        by_material[0], (255 * np.array(get_material("wood").color_rgb)).astype(np.uint8)
+    )
+    np.testing.assert_array_equal(by_material[1], [153, 153, 153])  # no material: grey
+    with pytest.raises(ValueError, match="by='depth'"):
+        cloud_colours(pts, np.zeros(3, int), ["wood"], "depth")

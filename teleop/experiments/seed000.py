@@ -425,7 +425,7 @@ def run_crossing(
     t, y, f, body = np.zeros(steps), np.zeros(steps), np.zeros(steps), []
     stiffness = np.full(steps, np.nan)
     with Session(config, source=path, robot=robot) as session:
-        estimator = getattr(session, "contact_estimator", None)
+        estimator = session.contact_estimator
         if estimator is not None:
             estimator.rng = np.random.default_rng(seed)
             estimator.mpc.config = replace(estimator.mpc.config, max_force_n=max_force_n)
