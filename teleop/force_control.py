@@ -332,7 +332,9 @@ def _amendment(
     else:
         assert mpc is not None
         k_eff = effective_stiffness(inp.stiffness_n_per_m, inp.loop_stiffness_n_per_m)
-        new_depth = mpc.solve(depth, inp.force_n, k_eff, config.desired_force_n, config.period_s)
+        new_depth = mpc.solve(
+            depth, inp.force_n, k_eff, config.desired_force_n, config.period_s, inp.joints
+        )
     new_depth = min(max(new_depth, -config.max_amendment_m), config.max_amendment_m)
     return state.impedance, -new_depth
 

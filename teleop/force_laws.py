@@ -62,6 +62,7 @@ class LawInput:
         force_n: the measured normal force the tool exerts (sensor).
         depth_m: the tool's depth past the contact point along the normal (0 before contact).
         stiffness_n_per_m: the EKF's contact stiffness (nan before contact).
+        joints: eq 15's joint limits about the current pose (mpc).
         impedance_force_n: 000 eq 9 with that stiffness at the depth and its rate (gape).
         loop_stiffness_n_per_m: the inner position loop's own stiffness along the normal.
         hertz_depth_m: the depth at which eq 11 of the material under the tool gives F_d (cfe).
@@ -73,6 +74,29 @@ class LawInput:
     loop_stiffness_n_per_m: float
     hertz_depth_m: float
     impedance_force_n: float = float("nan")
+    joints: JointLimits | None = None
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Eq 15's joint constraints, linearised about the current pose for one solve.
+
+    Attributes:
+        q_rad, q_min_rad, q_max_rad: (nq,) the joint positions now and their limits.
+        dq_de: (nq,) joint motion per metre of demand depth along the normal (J_v^+ n).
+        qd_max_rad_s: (nq,) velocity limits.
+        tau_gravity_nm: (nq,) g(q); dtau_df: (nq,) the torque per newton pressed, -J_v^T n_out.
+        tau_max_nm: (nq,) torque limits.
+    """
+
+    q_rad: np.ndarray
+    q_min_rad: np.ndarray
+    q_max_rad: np.ndarray
+    dq_de: np.ndarray
+    qd_max_rad_s: np.ndarray
+    tau_gravity_nm: np.ndarray
+    dtau_df: np.ndarray
+    tau_max_nm: np.ndarray
 
 
 @dataclass
@@ -86,7 +110,13 @@ class MpcSolver:
     _nnz: tuple[int, int] = (-1, -1)
 
     def solve(
-        self, e0: float, force_n: float, k_eff: float, desired_n: float, period_s: float
+        self,
+        e0: float,
+        force_n: float,
+        k_eff: float,
+        desired_n: float,
+        period_s: float,
+        joints: JointLimits | None = None,
     ) -> float:
         """The first depth of the optimal plan (falls back to e0 when OSQP fails)."""
         c = self.config
@@ -110,9 +140,28 @@ class MpcSolver:
         P = 2.0 * (qf * G.T @ G + qw * D.T @ D + qp * np.eye(n))
         q = 2.0 * (qf * G.T @ (g - desired_n) - qw * D.T @ d0 - qp * e_target * np.ones(n))
         step = c.max_speed_m_s * period_s
-        A = np.vstack([G, D, np.eye(n)])
-        lower = np.concatenate([np.full(n, -np.inf), -step + d0, np.full(n, e_zero - 0.002)])
-        upper = np.concatenate([c.max_force_n - g, step + d0, np.full(n, np.inf)])
+        rows = [G, D, np.eye(n)]
+        lower = [np.full(n, -np.inf), -step + d0, np.full(n, e_zero - 0.002)]
+        upper = [c.max_force_n - g, step + d0, np.full(n, np.inf)]
+        if joints is not None:
+            J = joints
+            for i in range(J.q_rad.shape[0]):
+                a = float(J.dq_de[i])
+                # q_i + a (e_j - e0) within its limits; a (e_j - e_{j-1}) / T within qd's.
+                rows.append(a * np.eye(n))
+                lower.append(np.full(n, J.q_min_rad[i] - J.q_rad[i] + a * e0))
+                upper.append(np.full(n, J.q_max_rad[i] - J.q_rad[i] + a * e0))
+                rows.append(a * D)
+                lower.append(-J.qd_max_rad_s[i] * period_s + a * d0)
+                upper.append(J.qd_max_rad_s[i] * period_s + a * d0)
+                # tau_i = g_i + b F_j = g_i + b (G e + g) within +-tau_max.
+                b = float(J.dtau_df[i])
+                rows.append(b * G)
+                lower.append(np.full(n, -J.tau_max_nm[i] - J.tau_gravity_nm[i]) - b * g)
+                upper.append(np.full(n, J.tau_max_nm[i] - J.tau_gravity_nm[i]) - b * g)
+        A = np.vstack(rows)
+        lower = np.concatenate(lower)
+        upper = np.concatenate(upper)
         t0 = time.perf_counter()
         P_csc = sparse.csc_matrix(np.triu(P))
         A_csc = sparse.csc_matrix(A)
@@ -256,4 +305,17 @@ class ContactEstimator:
 
             rate = -float(self.geometry.normal @ dyn.v_world_tool[:3])  # the depth's rate
             impedance = impedance_force_n(lam_nn, k, self.ekf_config.delta, depth, rate)
-        return LawInput(force, depth, k, lam_nn * self.omega**2, hertz_depth, impedance)
+        robot = self.robot
+        Jv = dyn.J[:3]
+        dq_de = Jv.T @ np.linalg.solve(Jv @ Jv.T + 1e-9 * np.eye(3), s_n)  # J_v^+ n (into it)
+        joints = JointLimits(
+            dyn.q,
+            robot.q_lower_rad,
+            robot.q_upper_rad,
+            dq_de,
+            robot.v_max_rad_s,
+            dyn.gravity,
+            Jv.T @ s_n,
+            robot.tau_max_nm,
+        )
+        return LawInput(force, depth, k, lam_nn * self.omega**2, hertz_depth, impedance, joints)

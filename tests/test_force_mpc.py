@@ -94,3 +94,44 @@ def test_seed000_continuous_small_has_the_documented_keys(tmp_path) -> None:
     assert (tmp_path / "seed000-continuous.png").stat().st_size > 10_000
     with pytest.raises(ValueError, match="method 'pid'"):
         run_continuous("panda", ("pid",))
+
+
+def test_the_mpc_keeps_the_joint_torques_within_their_limits() -> None:
+    # One joint carries 1 N m per newton pressed on top of 2 N m of gravity, limit 10 N m: no
+    # plan may press harder than 8 N, so asked for 12 N the MPC settles on 8 N.
+    from teleop.force_laws import JointLimits
+
+    one = np.ones(1)
+    joints = JointLimits(
+        q_rad=np.zeros(1),
+        q_min_rad=-one,
+        q_max_rad=one,
+        dq_de=0.5 * one,
+        qd_max_rad_s=10 * one,
+        tau_gravity_nm=2.0 * one,
+        dtau_df=one,
+        tau_max_nm=10.0 * one,
+    )
+    k = 5e3
+    mpc = MpcSolver(MpcConfig(lag_bandwidth_hz=1e6))
+    depth = 0.0
+    for _ in range(300):
+        depth = mpc.solve(depth, k * max(depth, 0.0), k, 12.0, 0.004, joints)
+    assert k * depth == pytest.approx(8.0, abs=0.05)
+    assert mpc.failures == 0
+    # And the joint's position limit: 0.5 rad per metre of depth, |q| <= 1e-3 rad caps the
+    # depth at 2 mm (10 N at this stiffness), below F_d = 12 N.
+    mpc, depth = MpcSolver(MpcConfig(lag_bandwidth_hz=1e6)), 0.0
+    for _ in range(300):
+        tight = JointLimits(  # the joint is where the depth has put it
+            q_rad=0.5 * depth * one,
+            q_min_rad=-1e-3 * one,
+            q_max_rad=1e-3 * one,
+            dq_de=0.5 * one,
+            qd_max_rad_s=10 * one,
+            tau_gravity_nm=0.0 * one,
+            dtau_df=0.0 * one,
+            tau_max_nm=100.0 * one,
+        )
+        depth = mpc.solve(depth, k * max(depth, 0.0), k, 12.0, 0.004, tight)
+    assert depth == pytest.approx(0.002, abs=1e-5)
