@@ -28,6 +28,10 @@ import osqp
 from scipy import sparse
 
 FORCE_LAWS = ("impedance", "mpc", "gape", "cfe")
+_USABLE = tuple(
+    osqp.constant(name)
+    for name in ("OSQP_SOLVED", "OSQP_SOLVED_INACCURATE", "OSQP_MAX_ITER_REACHED")
+)
 
 
 @dataclass(frozen=True)
@@ -175,8 +179,11 @@ class MpcSolver:
                 lower,
                 upper,
                 verbose=False,
-                eps_abs=1e-7,
-                eps_rel=1e-7,
+                # 1e-6 on depths of millimetres; the iteration cap bounds the solve's time (the
+                # default 4000 iterations made the p99 9 ms), warm starts carry the last plan.
+                eps_abs=1e-6,
+                eps_rel=1e-6,
+                max_iter=400,
                 polishing=False,
                 warm_starting=True,
             )
@@ -186,7 +193,9 @@ class MpcSolver:
         result = solver.solve(raise_error=False)  # a failure is handled below
         self.solve_us.append(1e6 * (time.perf_counter() - t0))
         x = result.x
-        if result.info.status_val not in (1, 2) or x is None or not np.all(np.isfinite(x)):
+        # Solved, solved inaccurately, or stopped at the iteration cap: the iterate is usable.
+        usable = result.info.status_val in _USABLE
+        if not usable or x is None or not np.all(np.isfinite(x)):
             # Infeasible: the force is above F_max by more than the speed bound can undo within
             # the horizon (an impact). Back off as fast as allowed, or hold when below F_d.
             self.failures += 1
