@@ -28,10 +28,9 @@ import osqp
 from scipy import sparse
 
 FORCE_LAWS = ("impedance", "mpc", "gape", "cfe")
-_USABLE = tuple(
-    osqp.constant(name)
-    for name in ("OSQP_SOLVED", "OSQP_SOLVED_INACCURATE", "OSQP_MAX_ITER_REACHED")
-)
+_SOLVED = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+# A plan stopped by the iteration cap is used only this close to feasible (N or m per row).
+_MAX_PRIMAL_RESIDUAL = 1e-4
 
 
 @dataclass(frozen=True)
@@ -183,7 +182,7 @@ class MpcSolver:
                 # default 4000 iterations made the p99 9 ms), warm starts carry the last plan.
                 eps_abs=1e-6,
                 eps_rel=1e-6,
-                max_iter=400,
+                max_iter=1000,
                 polishing=False,
                 warm_starting=True,
             )
@@ -193,8 +192,11 @@ class MpcSolver:
         result = solver.solve(raise_error=False)  # a failure is handled below
         self.solve_us.append(1e6 * (time.perf_counter() - t0))
         x = result.x
-        # Solved, solved inaccurately, or stopped at the iteration cap: the iterate is usable.
-        usable = result.info.status_val in _USABLE
+        status = osqp.SolverStatus(result.info.status_val)
+        usable = status in _SOLVED or (
+            status == osqp.SolverStatus.OSQP_MAX_ITER_REACHED
+            and result.info.prim_res <= _MAX_PRIMAL_RESIDUAL
+        )
         if not usable or x is None or not np.all(np.isfinite(x)):
             # Infeasible: the force is above F_max by more than the speed bound can undo within
             # the horizon (an impact). Back off as fast as allowed, or hold when below F_d.

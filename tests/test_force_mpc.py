@@ -50,16 +50,18 @@ def test_effective_stiffness_is_the_series_of_contact_and_loop() -> None:
 
 
 def test_the_mpc_respects_f_max_crossing_from_wood_to_sponge(panda: RobotModel) -> None:
-    run = run_crossing(panda, "panda", "mpc", 12.0, max_force_n=16.0)
-    moving = run["t_s"] >= run["settle_s"]
-    crossed = {b for b, m in zip(run["body"], moving, strict=True) if m and b}
+    bounded = run_crossing(panda, "panda", "mpc", 12.0, max_force_n=16.0)
+    moving = bounded["t_s"] >= bounded["settle_s"]
+    crossed = {b for b, m in zip(bounded["body"], moving, strict=True) if m and b}
     assert {"slab_0_wood", "slab_3_sponge"} <= crossed
-    force = run["force_n"][moving]
-    # The bound is on the MPC's prediction with its estimated stiffness: the measured peak may
-    # pass it by what the model misses at an edge (the inner loop's lag), here within 15 %.
-    assert force.max() <= 16.0 * 1.15, force.max()
-    assert np.median(force[force > 0]) == pytest.approx(12.0, rel=0.15)
-    assert run["solve_us"], "the MPC never ran"
+    force = bounded["force_n"][moving]
+    assert np.median(force[force > 0]) == pytest.approx(12.0, rel=0.1)
+    assert bounded["solve_us"], "the MPC never ran"
+    # The bound is on the MPC's prediction: the measured force stays under it but for the edge
+    # transients its model misses (99 % of the crossing, against 16.7 N unbounded here).
+    unbounded = run_crossing(panda, "panda", "mpc", 12.0, max_force_n=1000.0)
+    free = unbounded["force_n"][unbounded["t_s"] >= unbounded["settle_s"]]
+    assert np.percentile(force, 99) <= 16.0 < np.percentile(free, 99)
 
 
 def test_the_paper_table3_is_encoded_as_printed() -> None:
