@@ -87,6 +87,7 @@ def test_add_obstacle_rescans_and_the_page_shows_the_new_cloud(app, page) -> Non
     pushes, version = app.cloud_pushes, app.cloud_version
     page.get_by_role("button", name="Add obstacle").click()
     wait_until(lambda: app.cloud_version > version, 60, "the rescan after the obstacle")
+    page.wait_for_timeout(1000)  # a second of graphics frames: the cloud is not pushed again
     assert app.cloud_pushes == pushes + 1  # pushed once per scan, not every frame
     assert any(name.startswith("obstacle_") for name in app._object_nodes)
     scan = app.engine.scan

@@ -549,7 +549,15 @@ class TeleopApp:
         scan = self.engine.scan
         if scan is None or scan["version"] == self.cloud_version:
             return
-        self.cloud_version = scan["version"]
+        try:
+            self._show_scan(scan)
+        finally:
+            # Set once the push is done (a reader that sees the version sees the cloud); a
+            # scan that failed to show is not retried every frame.
+            self.cloud_version = scan["version"]
+
+    def _show_scan(self, scan: dict[str, Any]) -> None:
+        """Draws a scan's objects and pushes its cloud."""
         for name, center, half, material in scan.get("objects", []):
             if name == "table":
                 continue
