@@ -21,11 +21,18 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import osqp
 from scipy import sparse
+
+if TYPE_CHECKING:
+    from haptics.dynamics import SlaveDynamics
+    from haptics.stiffness_ekf import EkfConfig
+    from scene.contact import ContactRecord
+    from scene.materials import Material
+    from scene.robots import RobotModel
 
 FORCE_LAWS = ("impedance", "mpc", "gape", "cfe")
 _SOLVED = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
@@ -252,7 +259,12 @@ class ContactEstimator:
     """
 
     def __init__(
-        self, robot, mpc: MpcConfig, ekf, joint_bandwidth_hz: float, seed: int = 0
+        self,
+        robot: RobotModel,
+        mpc: MpcConfig,
+        ekf: EkfConfig,
+        joint_bandwidth_hz: float,
+        seed: int = 0,
     ) -> None:
         import pinocchio as pin
 
@@ -266,7 +278,13 @@ class ContactEstimator:
         self.state = None
         self.material = None
 
-    def update(self, dyn, tau_prev: np.ndarray | None, sensed, dt_s: float) -> None:
+    def update(
+        self,
+        dyn: SlaveDynamics,
+        tau_prev: np.ndarray | None,
+        sensed: ContactRecord | None,
+        dt_s: float,
+    ) -> None:
         """One EKF step for the tick that just ended (its torque, the force sensed after it)."""
         from haptics.stiffness_ekf import ContactGeometry, ekf_init, ekf_step
 
@@ -290,7 +308,14 @@ class ContactEstimator:
             self.state, self.robot, self.data, tau_prev, q_meas, tau_ext, self.geometry, cfg, dt_s
         )
 
-    def law_input(self, dyn, sensed, s_n: np.ndarray, material, desired_n: float) -> LawInput:
+    def law_input(
+        self,
+        dyn: SlaveDynamics,
+        sensed: ContactRecord | None,
+        s_n: np.ndarray,
+        material: Material | None,
+        desired_n: float,
+    ) -> LawInput:
         """The period's measurements for the force laws."""
         force = 0.0 if sensed is None else float(-sensed.force_world_n @ s_n)
         depth = 0.0
