@@ -214,7 +214,6 @@ class HybridState:
         impedance: eq 22-23's state.
         z_offset_m: z_r(j) - z_r(0), the profile's correction of the reference height.
         last_reference_m: (3,) x_r0 at the last period (for eq 28's increments).
-        last_x_r_m: (3,) x_r at the last period.
         history_m: (<= history, 3) the tool's positions at the last periods.
         s_n: (3,) the predicted normal (into the surface).
         x_d_m: (3,) the demand position; R_d: (3, 3) the demand orientation.
@@ -226,7 +225,6 @@ class HybridState:
     impedance: ImpedanceState = field(default_factory=ImpedanceState)
     z_offset_m: float = 0.0
     last_reference_m: np.ndarray | None = None
-    last_x_r_m: np.ndarray | None = None
     history_m: np.ndarray = field(default_factory=_empty)
     s_n: np.ndarray = field(default_factory=lambda: _DOWN.copy())
     x_d_m: np.ndarray | None = None
@@ -295,7 +293,7 @@ def outer_step(
     R_i = dyn.R_world_tool if state.R_d is None else state.R_d
     R_d = orientation_step(R_i, s_n, config.orientation_gain) if config.adjust_orientation else R_i
     return HybridState(
-        state.tick, impedance, z_offset, ref, x_r, history, s_n, x_d, R_d, state.q_d, e, force
+        state.tick, impedance, z_offset, ref, history, s_n, x_d, R_d, state.q_d, e, force
     )
 
 

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
 from typing import Any
 
 from scene.errors import RobotFileError, UnknownRobotError
@@ -207,15 +209,14 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
     from teleop.bench import run_bench
 
     robot_spec(args.robot)  # fail fast with the list of robots
-    bar, progress = _progress_bar("paced 1 kHz", "tick")
-    try:
+    with _progress("paced 1 kHz", "tick") as progress:
         return run_bench(args.robot, args.steps, args.seconds, args.fifo, progress)
-    finally:
-        bar.close()
 
 
-def _progress_bar(desc: str, unit: str):
-    """A tqdm bar on stderr (hidden when stderr is not a terminal) and its (done, total) hook."""
+@contextlib.contextmanager
+def _progress(desc: str, unit: str) -> Iterator[Callable[[int, int], None]]:
+    """A tqdm bar on stderr (hidden when stderr is not a terminal); yields its (done, total)
+    hook and closes the bar however the run ends."""
     from tqdm import tqdm
 
     bar = tqdm(desc=desc, unit=unit, file=sys.stderr, disable=None, leave=False)
@@ -224,56 +225,62 @@ def _progress_bar(desc: str, unit: str):
         bar.total = total
         bar.update(done - bar.n)
 
-    return bar, progress
+    try:
+        yield progress
+    finally:
+        bar.close()
+
+
+def _run_impact(args: argparse.Namespace, out: Path, progress: Callable) -> dict[str, Any]:
+    from teleop.experiments.impact import SPEEDS_M_S, run_impact
+
+    speeds = tuple(args.speeds) if args.speeds else SPEEDS_M_S
+    return run_impact(args.robot, speeds, out, progress)
+
+
+def _run_seed001(args: argparse.Namespace, out: Path, progress: Callable) -> dict[str, Any]:
+    from teleop.experiments.seed001 import Seed001Case, run_seed001
+
+    case = Seed001Case(args.name.split("-", 1)[1], args.length, robot=args.robot)
+    return run_seed001(case, out, progress)
+
+
+def _run_single_point(args: argparse.Namespace, out: Path, progress: Callable) -> dict[str, Any]:
+    from teleop.experiments.seed000 import run_single_point
+
+    return run_single_point(args.robot, hold_s=args.hold, out_dir=out, progress=progress)
+
+
+def _run_continuous(args: argparse.Namespace, out: Path, progress: Callable) -> dict[str, Any]:
+    from teleop.experiments.seed000 import run_continuous
+
+    return run_continuous(args.robot, runs=args.runs, out_dir=out, progress=progress)
+
+
+def _run_palpation(args: argparse.Namespace, out: Path, progress: Callable) -> dict[str, Any]:
+    from teleop.experiments.seed000 import run_palpation
+
+    return run_palpation(args.robot, out_dir=out)
+
+
+# Experiment name -> (progress unit, runner(args, output folder, progress hook)).
+_EXPERIMENT_RUNNERS: dict[str, tuple[str, Callable]] = {
+    "impact": ("case", _run_impact),
+    "seed001-inclined": ("tick", _run_seed001),
+    "seed001-curved": ("tick", _run_seed001),
+    "seed000-single-point": ("material", _run_single_point),
+    "seed000-continuous": ("run", _run_continuous),
+    "seed000-palpation": ("phase", _run_palpation),
+}
 
 
 def _experiment(args: argparse.Namespace) -> dict[str, Any]:
-    from pathlib import Path
-
-    from teleop.experiments.impact import SPEEDS_M_S, run_impact
-
     if args.name not in EXPERIMENTS:
         raise ValueError(f"unknown experiment {args.name!r}; available: {', '.join(EXPERIMENTS)}")
     robot_spec(args.robot)
-    if args.name == "seed000-continuous":
-        from teleop.experiments.seed000 import run_continuous
-
-        bar, progress = _progress_bar(f"experiment {args.name}", "run")
-        try:
-            return run_continuous(
-                args.robot, runs=args.runs, out_dir=Path(args.out) / args.name, progress=progress
-            )
-        finally:
-            bar.close()
-    if args.name == "seed000-palpation":
-        from teleop.experiments.seed000 import run_palpation
-
-        return run_palpation(args.robot, out_dir=Path(args.out) / args.name)
-    if args.name == "seed000-single-point":
-        from teleop.experiments.seed000 import run_single_point
-
-        bar, progress = _progress_bar(f"experiment {args.name}", "material")
-        try:
-            return run_single_point(
-                args.robot, hold_s=args.hold, out_dir=Path(args.out) / args.name, progress=progress
-            )
-        finally:
-            bar.close()
-    if args.name.startswith("seed001-"):
-        from teleop.experiments.seed001 import Seed001Case, run_seed001
-
-        case = Seed001Case(args.name.split("-", 1)[1], args.length, robot=args.robot)
-        bar, progress = _progress_bar(f"experiment {args.name}", "tick")
-        try:
-            return run_seed001(case, Path(args.out) / args.name, progress)
-        finally:
-            bar.close()
-    bar, progress = _progress_bar(f"experiment {args.name}", "case")
-    try:
-        speeds = tuple(args.speeds) if args.speeds else SPEEDS_M_S
-        return run_impact(args.robot, speeds, Path(args.out) / args.name, progress)
-    finally:
-        bar.close()
+    unit, runner = _EXPERIMENT_RUNNERS[args.name]
+    with _progress(f"experiment {args.name}", unit) as progress:
+        return runner(args, Path(args.out) / args.name, progress)
 
 
 def _experiment_table(result: dict[str, Any]) -> str:
@@ -480,11 +487,8 @@ def _main(args: argparse.Namespace, out: Any) -> int:
             from teleop.bench_scan import run_scan_bench, scan_table
 
             robot_spec(args.robot)
-            bar, progress = _progress_bar("scan bench", "part")
-            try:
+            with _progress("scan bench", "part") as progress:
                 result = run_scan_bench(args.robot, args.repeats, args.steps * 2, progress)
-            finally:
-                bar.close()
             table = scan_table
         elif args.command == "bench" and args.filters:
             from teleop.bench_filters import filter_table, run_filter_bench
@@ -498,8 +502,6 @@ def _main(args: argparse.Namespace, out: Any) -> int:
         elif args.command == "experiment":
             result, table = _experiment(args), _experiment_table
         elif args.command == "run":
-            from pathlib import Path
-
             from teleop.scripted import load_script, run_script
 
             result = run_script(
