@@ -116,6 +116,8 @@ def test_the_engine_records_a_replayable_session(engine: Engine, tmp_path) -> No
 
     path = tmp_path / "browser.mcap"
     engine.send("record", str(path))
+    # Recording starts a fresh session (a rebuild, slower on a loaded host): wait for it.
+    _wait(engine, "recording", lambda r: r[0] == 1.0)
     for k in range(20):
         engine.send("target", [0.0, 0.0002 * k, 0.0])
         time.sleep(0.05)
