@@ -1,0 +1,396 @@
+"""`seed002`: paper 002's surface classification and its impedance tracking error.
+
+Generates (or reads) the dataset of `seed002_dataset`, cuts every run into windows
+(`teleop.surface_features`), and trains CatBoost (`teleop.surface_model`) twice over:
+
+- 002's evaluation: a random 70/30 split of the windows. Windows of one run overlap and share
+  its material, path and noise, so the test set holds near-copies of training samples;
+- held-out runs: leave one path out (train on the other paths, test on the held-out path's
+  runs, each path in turn): a trajectory shape the model never saw, the honest figure.
+
+Each for the `paper` feature set (what 002 trains on: the simulation's own contact terms
+included), and the `measured` and `contact` sets (see `surface_features`). The `contact` model,
+trained on all windows, is written as `surface_model.cbm` for live recognition in sessions.
+
+The impedance controller's tracking error is reported beside 002's: the largest per-axis error
+after the 1 s press-in, under 1.5 cm without perturbation and about 3 cm (x) under 50 N.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from teleop.experiments.seed002_dataset import (
+    Dataset,
+    DatasetSpec,
+    read_dataset,
+    write_dataset,
+)
+from teleop.experiments.seed002_sim import PERTURBATION_START_S
+from teleop.surface_features import FEATURE_SETS, WindowSpec, signal_matrix, window_features
+from teleop.surface_metrics import (
+    confusion_matrix,
+    one_vs_rest_auc,
+    per_class_scores,
+    roc_curve,
+)
+from teleop.surface_model import TrainParams, save_model, train
+
+PAPER = {
+    "accuracy_random_split": 0.99,
+    "tracking_error_cm": {"nominal": 1.5, "perturbed": 3.0},
+    "unseen_conditions_accuracy_drop": "12-15 %",
+}
+SETTLE_S = 1.0  # the press-in (0.5 s) and its transient are not tracking error
+MODEL_FILE = "surface_model.cbm"
+
+
+def windows(dataset: Dataset, spec: WindowSpec) -> dict[str, np.ndarray]:
+    """Features of every run's windows, with each window's label, path and run.
+
+    Args:
+        dataset: the dataset.
+        spec: the windows and feature set.
+
+    Returns:
+        {"X": (m, f), "material": (m,), "path": (m,), "run_id": (m,)}.
+    """
+    cols = dataset.columns
+    run_ids = cols["run_id"]
+    X, material, path, run = [], [], [], []
+    # Runs are contiguous in the file: split at the run boundaries.
+    bounds = np.flatnonzero(np.diff(run_ids)) + 1
+    for idx in np.split(np.arange(run_ids.size), bounds):
+        if idx.size == 0:
+            continue
+        run_cols = {name: cols[name][idx] for name in _needed(spec)}
+        feats, _ = window_features(signal_matrix(run_cols, spec), run_cols["normal_force_n"], spec)
+        X.append(feats)
+        m = feats.shape[0]
+        material.append(np.full(m, cols["material"][idx[0]], dtype=object))
+        path.append(np.full(m, cols["path"][idx[0]], dtype=object))
+        run.append(np.full(m, run_ids[idx[0]]))
+    return {
+        "X": np.concatenate(X),
+        "material": np.concatenate(material).astype(str),
+        "path": np.concatenate(path).astype(str),
+        "run_id": np.concatenate(run),
+    }
+
+
+def _needed(spec: WindowSpec) -> set[str]:
+    """Dataset columns the set's signals are computed from."""
+    names = set(spec.signals) - {"friction_ratio"}
+    return names | {"normal_force_n", "friction_force_n"}
+
+
+def _scores(model_classes: Sequence[str], true: np.ndarray, proba: np.ndarray) -> dict[str, Any]:
+    """Accuracy, per-class P/R/F1, confusion and AUC of predictions."""
+    classes = list(model_classes)
+    index = {c: i for i, c in enumerate(classes)}
+    true_idx = np.array([index[t] for t in true])
+    pred_idx = proba.argmax(axis=1)
+    confusion = confusion_matrix(true_idx, pred_idx, len(classes))
+    auc = one_vs_rest_auc(true_idx, proba)
+    finite = [v for v in auc.values() if np.isfinite(v)]
+    return {
+        "accuracy": float(np.mean(true_idx == pred_idx)),
+        "per_class": per_class_scores(confusion, classes),
+        "confusion": confusion.tolist(),
+        "classes": classes,
+        "roc_auc_macro": float(np.mean(finite)) if finite else float("nan"),
+        "roc_auc": {classes[k]: v for k, v in auc.items()},
+        "_true_idx": true_idx,
+        "_proba": proba,
+    }
+
+
+def evaluate(
+    data: dict[str, np.ndarray], spec: WindowSpec, params: TrainParams, seed: int = 0
+) -> dict[str, Any]:
+    """Both evaluations of one feature set.
+
+    Args:
+        data: `windows`' output.
+        spec: the feature set's windows.
+        params: CatBoost's settings.
+        seed: the random split's seed.
+
+    Returns:
+        {"random_split": scores, "heldout_runs": scores, "windows": m}.
+    """
+    X, y, groups = data["X"], data["material"], data["path"]
+    classes = sorted(set(y.tolist()))
+    if len(classes) < 2:
+        raise ValueError(f"seed002: the dataset holds one material ({classes}); need two or more")
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(y))
+    n_train = round(0.7 * len(y))
+    tr, te = order[:n_train], order[n_train:]
+    model = train(X[tr], y[tr], spec, params)
+    random_split = _scores(model.classes, y[te], model.predict_proba(X[te]))
+    paths = sorted(set(groups.tolist()))
+    if len(paths) < 2:
+        raise ValueError(
+            f"seed002: held-out runs leave one path out; the dataset has one path ({paths})"
+        )
+    true, proba = [], []
+    for held in paths:
+        test = groups == held
+        fold = train(X[~test], y[~test], spec, params)
+        p = fold.predict_proba(X[test])
+        # A fold may lack a class: its probabilities map onto all classes' columns.
+        full = np.zeros((p.shape[0], len(classes)))
+        for j, c in enumerate(fold.classes):
+            full[:, classes.index(c)] = p[:, j]
+        true.append(y[test])
+        proba.append(full)
+    heldout = _scores(classes, np.concatenate(true), np.concatenate(proba))
+    return {"random_split": random_split, "heldout_runs": heldout, "windows": len(y)}
+
+
+def tracking_errors(dataset: Dataset) -> dict[str, Any]:
+    """The impedance controller's largest per-axis tracking error, nominal and perturbed, cm.
+
+    Nominal runs count after the press-in; perturbed runs from the perturbation's start (4 s).
+    The y error includes the commanded 5 mm the wall does not let the tool reach.
+    """
+    cols = dataset.columns
+    t = cols["t_s"].astype(float)
+    err = np.stack(
+        [cols[f"ref_pos_{a}_m"].astype(float) - cols[f"ee_pos_{a}_m"] for a in "xyz"], axis=1
+    )
+    out: dict[str, Any] = {}
+    for name, perturbed, start in (("nominal", False, SETTLE_S), ("perturbed", True, None)):
+        start = PERTURBATION_START_S if start is None else start
+        mask = (cols["perturbed"] == perturbed) & (t >= start)
+        if not mask.any():
+            out[name] = None
+            continue
+        per_axis = 100.0 * np.abs(err[mask]).max(axis=0)
+        out[name] = float(per_axis.max())
+        out[f"{name}_per_axis"] = dict(zip("xyz", per_axis.round(3).tolist(), strict=True))
+        out[f"{name}_xz_rms"] = float(100.0 * np.sqrt(np.mean(err[mask][:, [0, 2]] ** 2)))
+    return out
+
+
+def run_seed002(
+    out_dir: Path,
+    spec: DatasetSpec | None = None,
+    params: TrainParams | None = None,
+    feature_sets: Sequence[str] = tuple(FEATURE_SETS),
+    dataset_dir: Path | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    workers: int | None = None,
+) -> dict[str, Any]:
+    """Generates the dataset (or reads `dataset_dir`), trains, evaluates and plots.
+
+    Args:
+        out_dir: where seed002.json, the plots, the dataset and the model go.
+        spec: the dataset to generate (default: the experiment's small one).
+        params: CatBoost's settings.
+        feature_sets: the sets to evaluate; the first gives the top-level figures.
+        dataset_dir: read this dataset instead of generating one.
+        progress: called with (done, total) steps (runs, then trainings).
+        workers: simulation processes.
+
+    Returns:
+        The result (also written to out_dir/seed002.json).
+    """
+    spec = spec or DatasetSpec(duration_s=8.0)
+    params = params or TrainParams()
+    for name in feature_sets:
+        WindowSpec(feature_set=name)  # raises naming the choices
+    out_dir.mkdir(parents=True, exist_ok=True)
+    n_runs = len(spec.runs()) if dataset_dir is None else 0
+    total = n_runs + len(feature_sets) + 1
+    if dataset_dir is None:
+        dataset_dir = out_dir / "dataset"
+
+        def on_run(i: int) -> None:
+            if progress is not None:
+                progress(i + 1, total)
+
+        write_dataset(dataset_dir, spec, on_run, workers)
+    dataset = read_dataset(dataset_dir)
+    rate = dataset.rate_hz
+    window = max(2, round(0.2 * rate))  # 0.2 s windows every 50 ms
+    hop = max(1, round(0.05 * rate))
+    evaluations = {}
+    done = n_runs
+    for name in feature_sets:
+        wspec = WindowSpec(name, window, hop, rate)
+        evaluations[name] = evaluate(windows(dataset, wspec), wspec, params, seed=spec.seed)
+        done += 1
+        if progress is not None:
+            progress(done, total)
+    contact_spec = WindowSpec("contact", window, hop, rate)
+    contact = windows(dataset, contact_spec)
+    live = train(contact["X"], contact["material"], contact_spec, params)
+    model_path = save_model(
+        live, out_dir / MODEL_FILE, {"dataset": str(dataset_dir), "windows": len(contact["X"])}
+    )
+    if progress is not None:
+        progress(total, total)
+    main = evaluations[feature_sets[0]]
+    tracking = tracking_errors(dataset)
+    plots = _plots(out_dir, evaluations, dataset, feature_sets[0])
+    result = {
+        "experiment": "seed002",
+        "feature_set": feature_sets[0],
+        "accuracy_random_split": main["random_split"]["accuracy"],
+        "accuracy_heldout_runs": main["heldout_runs"]["accuracy"],
+        "per_class": _prf(main["heldout_runs"]),
+        "per_class_random_split": _prf(main["random_split"]),
+        "roc_auc": {
+            "random_split": main["random_split"]["roc_auc_macro"],
+            "heldout_runs": main["heldout_runs"]["roc_auc_macro"],
+        },
+        "confusion_heldout_runs": main["heldout_runs"]["confusion"],
+        "classes": main["heldout_runs"]["classes"],
+        "tracking_error_cm": tracking,
+        "feature_sets": {
+            name: {
+                "accuracy_random_split": ev["random_split"]["accuracy"],
+                "accuracy_heldout_runs": ev["heldout_runs"]["accuracy"],
+                "roc_auc_heldout_runs": ev["heldout_runs"]["roc_auc_macro"],
+                "windows": ev["windows"],
+                "features": len(WindowSpec(name).feature_names),
+            }
+            for name, ev in evaluations.items()
+        },
+        "paper": PAPER,
+        "dataset": {
+            "path": str(dataset_dir),
+            "rows": int(dataset.meta["rows"]),
+            "runs": len(dataset.meta["runs"]),
+            "rate_hz": rate,
+            "duration_s": dataset.meta["spec"]["duration_s"],
+        },
+        "windows": {"length_s": window / rate, "hop_s": hop / rate},
+        "model": str(model_path),
+        "model_classes": list(live.classes),
+        "plots": plots,
+    }
+    (out_dir / "seed002.json").write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+def _prf(scores: dict[str, Any]) -> dict[str, dict[str, float]]:
+    """Per-class precision, recall, F1 (support dropped: the confusion has it)."""
+    return {
+        c: {k: v for k, v in s.items() if k in ("precision", "recall", "f1")}
+        for c, s in scores["per_class"].items()
+    }
+
+
+def _plots(
+    out_dir: Path, evaluations: dict[str, Any], dataset: Dataset, main_set: str
+) -> list[str]:
+    """Confusion matrices, ROC curves and the tracking plot; returns the PNG paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    ev = evaluations[main_set]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.8))
+    for ax, (key, title) in zip(
+        axes,
+        (("random_split", "random 70/30 split"), ("heldout_runs", "held-out paths")),
+        strict=True,
+    ):
+        s = ev[key]
+        c = np.asarray(s["confusion"], dtype=float)
+        share = c / np.maximum(c.sum(axis=1, keepdims=True), 1)
+        ax.imshow(share, cmap="Blues", vmin=0, vmax=1)
+        k = len(s["classes"])
+        ax.set_xticks(range(k), s["classes"], rotation=45, ha="right")
+        ax.set_yticks(range(k), s["classes"])
+        for i in range(k):
+            for j in range(k):
+                ax.text(
+                    j,
+                    i,
+                    f"{int(c[i, j])}",
+                    ha="center",
+                    va="center",
+                    color="white" if share[i, j] > 0.5 else "black",
+                    fontsize=8,
+                )
+        ax.set_xlabel("predicted")
+        ax.set_ylabel("true")
+        ax.set_title(f"{title}: accuracy {100 * s['accuracy']:.1f} %")
+    fig.suptitle(f"seed002 confusion matrices ({main_set} features)")
+    fig.tight_layout()
+    path = out_dir / "seed002_confusion.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    paths.append(str(path))
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    for ax, key in zip(axes, ("random_split", "heldout_runs"), strict=True):
+        s = ev[key]
+        for k, name in enumerate(s["classes"]):
+            fpr, tpr = roc_curve(s["_true_idx"] == k, s["_proba"][:, k])
+            ax.plot(fpr, tpr, label=f"{name} (AUC {s['roc_auc'][name]:.3f})")
+        ax.plot([0, 1], [0, 1], "k:", lw=0.8)
+        ax.set_xlabel("false positive rate")
+        ax.set_ylabel("true positive rate")
+        ax.set_title(key.replace("_", " "))
+        ax.legend(fontsize=8, loc="lower right")
+    fig.suptitle(f"seed002 ROC, one class against the rest ({main_set} features)")
+    fig.tight_layout()
+    path = out_dir / "seed002_roc.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    paths.append(str(path))
+
+    paths.append(_tracking_plot(out_dir, dataset))
+    return paths
+
+
+def _tracking_plot(out_dir: Path, dataset: Dataset) -> str:
+    """Desired and actual paths in the wall plane and the error over time (002 Fig 6-10)."""
+    import matplotlib.pyplot as plt
+
+    cols = dataset.columns
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+    for row, perturbed in enumerate((False, True)):
+        runs = np.unique(cols["run_id"][cols["perturbed"] == perturbed])
+        if runs.size == 0:
+            continue
+        m = cols["run_id"] == runs[0]
+        ax = axes[row, 0]
+        ax.plot(cols["ref_pos_x_m"][m], cols["ref_pos_z_m"][m], "k--", lw=1, label="desired")
+        ax.plot(cols["ee_pos_x_m"][m], cols["ee_pos_z_m"][m], lw=1, label="actual")
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("z (m)")
+        label = "50 N from 4 s" if perturbed else "no perturbation"
+        ax.set_title(f"{cols['material'][m][0]}, {cols['path'][m][0]}: {label}")
+        ax.legend(fontsize=8)
+        ax = axes[row, 1]
+        t = cols["t_s"][m]
+        for a in "xyz":
+            ax.plot(
+                t, 100 * (cols[f"ref_pos_{a}_m"][m] - cols[f"ee_pos_{a}_m"][m]), lw=0.8, label=a
+            )
+        bar = PAPER["tracking_error_cm"]["perturbed" if perturbed else "nominal"]
+        ax.axhline(bar, color="r", ls=":", lw=0.8, label=f"002: {bar} cm")
+        ax.axhline(-bar, color="r", ls=":", lw=0.8)
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("error (cm)")
+        ax.legend(fontsize=8)
+    fig.suptitle("seed002 impedance tracking (y: the 5 mm the wall stops)")
+    fig.tight_layout()
+    path = out_dir / "seed002_tracking.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)

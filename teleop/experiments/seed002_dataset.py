@@ -1,0 +1,316 @@
+"""Paper 002's dataset: runs over materials, paths and perturbations, in one Parquet file.
+
+`generate` simulates runs (`seed002_sim.simulate_run`) in worker processes, one per core, and
+returns them in spec order, so a dataset is the same for a seed whatever the worker count.
+`write_dataset` writes `DIR/seed002.parquet` (one row per recorded sample, the columns of
+`COLUMN_DOCS`) and `DIR/dataset.json` (the columns' meanings, the materials' parameters and
+sources, the runs). `read_dataset` checks the format version and the columns.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from scene.materials import get_material
+from scene.robots import TOOL_RADIUS_M
+from teleop.experiments.seed002_sim import (
+    MATERIALS,
+    PATHS,
+    REFERENCE_COLUMNS,
+    SIGNAL_COLUMNS,
+    RunSpec,
+    WallSetup,
+    hertz_gain,
+    hunt_crossley_lambda,
+    simulate_run,
+    wall_setup,
+)
+
+DATASET_VERSION = 1
+DATASET_FILE = "seed002.parquet"
+META_FILE = "dataset.json"
+META_COLUMNS: tuple[str, ...] = ("run_id", "material", "path", "perturbed")
+COLUMNS: tuple[str, ...] = META_COLUMNS + REFERENCE_COLUMNS + SIGNAL_COLUMNS
+
+
+class DatasetError(ValueError):
+    """A dataset directory that is missing, from another version, or lacks columns."""
+
+
+def _docs() -> dict[str, str]:
+    """One line per column: what it is, its frame and unit."""
+    docs = {
+        "run_id": "index of the run in dataset.json's runs",
+        "material": "the wall's material (the label)",
+        "path": "triangular | rectangular | zigzag",
+        "perturbed": "whether f_ext = [50, 50, 50] N acts from t = 4 s",
+        "t_s": "simulated time since the run's start, s",
+    }
+    for a in "xyz":
+        docs[f"ref_pos_{a}_m"] = f"desired tool-sphere centre, world {a}, m"
+        docs[f"ee_pos_{a}_m"] = f"tool-sphere centre, world {a}, m"
+        docs[f"ee_vel_{a}_m_s"] = f"its velocity, world {a}, m/s"
+        docs[f"ee_acc_{a}_m_s2"] = f"its acceleration (finite difference), world {a}, m/s^2"
+        docs[f"ee_angvel_{a}_rad_s"] = f"tool angular velocity, world {a}, rad/s"
+        docs[f"ee_angacc_{a}_rad_s2"] = f"tool angular acceleration, world {a}, rad/s^2"
+        docs[f"f_est_{a}_n"] = (
+            f"contact force on the tool estimated from the external joint torque (noisy), "
+            f"world {a}, N"
+        )
+    for a in "xyzw":
+        docs[f"ee_quat_{a}"] = f"tool orientation quaternion, {a} (world frame)"
+    for name in SIGNAL_COLUMNS:
+        if name.startswith("u_wrench_"):
+            axis = name.removeprefix("u_wrench_")
+            docs[name] = f"direct control command K_C e - D_C v, world frame, {axis}"
+    for j in range(1, 8):
+        docs[f"tau_measured_{j}_nm"] = f"joint {j} torque as measured (0.05 N m noise), N m"
+        docs[f"tau_cmd_{j}_nm"] = f"joint {j} shaped command of the impedance controller, N m"
+        docs[f"q_{j}_rad"] = f"joint {j} position as measured (1e-5 rad noise), rad"
+        docs[f"tau_ext_{j}_nm"] = f"joint {j} external torque (contact + perturbation), N m"
+    docs |= {
+        "friction_force_n": "magnitude of the wall's friction force on the tool, N",
+        "normal_force_n": "the wall's normal force (Hertz spring + Hunt-Crossley damping), N",
+        "spring_force_n": "the Hertz spring part of the normal force, N",
+        "penetration_m": "the sphere's overlap with the wall, m",
+        "penetration_vel_m_s": "its rate (> 0 into the wall), m/s",
+        "slip_speed_m_s": "tangential speed of the contact point, m/s",
+    }
+    return {name: docs[name] for name in COLUMNS}
+
+
+COLUMN_DOCS: dict[str, str] = _docs()
+
+
+@dataclass(frozen=True)
+class DatasetSpec:
+    """Which runs a dataset holds: every material x path x perturbation, `repeats` times.
+
+    Args:
+        materials, paths: subsets of the paper's six materials and three paths.
+        perturbations: (False, True) runs both conditions.
+        duration_s: each run's simulated time.
+        repeats: runs per combination (each with its own noise seed).
+        seed: the dataset's seed; run i uses seed * 1000 + i.
+        record_every: kept ticks (4: 250 Hz at 1 kHz).
+        friction_spread: each run's friction coefficient is the material's times
+            exp(spread * N(0, 1)), drawn from the run's seed (0: the handbook value every time).
+    """
+
+    materials: tuple[str, ...] = MATERIALS
+    paths: tuple[str, ...] = PATHS
+    perturbations: tuple[bool, ...] = (False, True)
+    duration_s: float = 10.0
+    repeats: int = 1
+    seed: int = 0
+    record_every: int = 4
+    friction_spread: float = 0.0
+
+    def runs(self) -> list[RunSpec]:
+        """The runs in a fixed order (material, path, perturbation, repeat)."""
+        if self.repeats < 1:
+            raise ValueError(f"seed002 dataset: repeats must be >= 1, got {self.repeats}")
+        if not (math.isfinite(self.friction_spread) and self.friction_spread >= 0):
+            raise ValueError(
+                f"seed002 dataset: friction_spread must be >= 0, got {self.friction_spread}"
+            )
+        if not self.materials or not self.paths or not self.perturbations:
+            raise ValueError("seed002 dataset: needs at least one material, path and condition")
+        specs = []
+        for material in self.materials:
+            for path in self.paths:
+                for perturbed in self.perturbations:
+                    for _ in range(self.repeats):
+                        seed = self.seed * 1000 + len(specs)
+                        draw = np.random.default_rng([seed, 2]).normal()
+                        specs.append(
+                            RunSpec(
+                                material,
+                                path,
+                                perturbed,
+                                duration_s=self.duration_s,
+                                seed=seed,
+                                record_every=self.record_every,
+                                friction_scale=float(np.exp(self.friction_spread * draw)),
+                            )
+                        )
+        return specs
+
+
+_WORKER_SETUP: WallSetup | None = None
+
+
+def _worker_run(spec: RunSpec) -> dict[str, np.ndarray]:
+    """One run in a worker process (the robot is loaded once per worker)."""
+    global _WORKER_SETUP
+    if _WORKER_SETUP is None:
+        _WORKER_SETUP = wall_setup()
+    return simulate_run(spec, _WORKER_SETUP)
+
+
+def generate(
+    specs: Sequence[RunSpec], workers: int | None = None
+) -> Iterator[dict[str, np.ndarray]]:
+    """Simulates the runs, in parallel when `workers` > 1, yielding records in spec order.
+
+    Args:
+        specs: the runs.
+        workers: processes (default: the machine's cores); 1 runs in this process.
+
+    Yields:
+        Each run's record (`simulate_run`'s columns).
+    """
+    workers = workers or os.cpu_count() or 1
+    if workers <= 1 or len(specs) <= 1:
+        setup = wall_setup()
+        for spec in specs:
+            yield simulate_run(spec, setup)
+        return
+    # spawn: pybullet and pinocchio state must not be forked from a parent that holds them.
+    with ProcessPoolExecutor(min(workers, len(specs)), mp_context=get_context("spawn")) as pool:
+        yield from pool.map(_worker_run, specs)
+
+
+def _materials_meta(names: Sequence[str], radius_m: float) -> dict[str, Any]:
+    """Each material's contact parameters as the simulation uses them, with sources."""
+    out = {}
+    for name in names:
+        m = get_material(name)
+        out[name] = {
+            "youngs_modulus_pa": m.youngs_modulus_pa,
+            "poisson_ratio": m.poisson_ratio,
+            "friction_coefficient": m.friction_coefficient,
+            "restitution": m.restitution,
+            "hertz_gain_n_per_m1_5": hertz_gain(m, radius_m),
+            "hunt_crossley_lambda": hunt_crossley_lambda(m, radius_m),
+            "source": m.source,
+        }
+    return out
+
+
+def write_dataset(
+    out_dir: Path,
+    spec: DatasetSpec,
+    on_run: Callable[[int], None] | None = None,
+    workers: int | None = None,
+) -> dict[str, Any]:
+    """Generates the dataset and writes it to `out_dir`.
+
+    Rows are written run by run (a `ParquetWriter`), so memory holds one run at a time.
+
+    Args:
+        out_dir: created if missing; existing dataset files in it are replaced.
+        spec: the runs.
+        on_run: called with the run index as each run lands (a progress bar).
+        workers: processes for the simulation (default: the machine's cores).
+
+    Returns:
+        The metadata written to dataset.json.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    runs = spec.runs()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    schema = pa.schema(
+        [
+            ("run_id", pa.int32()),
+            ("material", pa.string()),
+            ("path", pa.string()),
+            ("perturbed", pa.bool_()),
+            *((name, pa.float32()) for name in (*REFERENCE_COLUMNS, *SIGNAL_COLUMNS)),
+        ]
+    )
+    # Written under a temporary name and renamed: a cut-off run leaves no half dataset.
+    tmp = out_dir / (DATASET_FILE + ".partial")
+    n_rows = 0
+    run_rows = []
+    with pq.ParquetWriter(tmp, schema, compression="zstd") as writer:
+        for i, (run, record) in enumerate(zip(runs, generate(runs, workers), strict=True)):
+            n = len(record["t_s"])
+            arrays = [
+                pa.array(np.full(n, i, dtype=np.int32)),
+                pa.array([run.material] * n, pa.string()),
+                pa.array([run.path] * n, pa.string()),
+                pa.array(np.full(n, run.perturbed)),
+                *(pa.array(record[c].astype(np.float32)) for c in REFERENCE_COLUMNS),
+                *(pa.array(record[c].astype(np.float32)) for c in SIGNAL_COLUMNS),
+            ]
+            writer.write_table(pa.Table.from_arrays(arrays, schema=schema))
+            n_rows += n
+            run_rows.append({"run_id": i, **asdict(run), "rows": n})
+            if on_run is not None:
+                on_run(i)
+    tmp.replace(out_dir / DATASET_FILE)
+    meta = {
+        "format": "telehaptics-seed002-dataset",
+        "version": DATASET_VERSION,
+        "spec": asdict(spec),
+        "rows": n_rows,
+        "rate_hz": 1.0 / (runs[0].dt_s * spec.record_every),
+        "columns": COLUMN_DOCS,
+        "materials": _materials_meta(spec.materials, TOOL_RADIUS_M),
+        "runs": run_rows,
+    }
+    (out_dir / META_FILE).write_text(json.dumps(meta, indent=2) + "\n")
+    return meta
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """A dataset read back: columns as arrays and its metadata."""
+
+    columns: dict[str, np.ndarray]
+    meta: dict[str, Any]
+
+    @property
+    def rate_hz(self) -> float:
+        """The samples' rate."""
+        return float(self.meta["rate_hz"])
+
+
+def read_dataset(directory: Path) -> Dataset:
+    """Reads a dataset written by `write_dataset`.
+
+    Args:
+        directory: holds seed002.parquet and dataset.json.
+
+    Returns:
+        The dataset.
+
+    Raises:
+        DatasetError: naming what is missing or of another version.
+    """
+    import pyarrow.parquet as pq
+
+    data_path, meta_path = directory / DATASET_FILE, directory / META_FILE
+    for p in (data_path, meta_path):
+        if not p.is_file():
+            raise DatasetError(
+                f"seed002 dataset: no {p.name} in {directory} "
+                "(write one with `telehaptics dataset seed002 --out DIR`)"
+            )
+    meta = json.loads(meta_path.read_text())
+    if meta.get("format") != "telehaptics-seed002-dataset" or meta.get("version") != (
+        DATASET_VERSION
+    ):
+        raise DatasetError(
+            f"seed002 dataset: {meta_path} is format {meta.get('format')!r} version "
+            f"{meta.get('version')!r}; this version reads version {DATASET_VERSION}: regenerate it"
+        )
+    table = pq.read_table(data_path)
+    missing = [c for c in COLUMNS if c not in table.column_names]
+    if missing:
+        raise DatasetError(f"seed002 dataset: {data_path} lacks columns {missing}")
+    columns = {c: table.column(c).to_numpy() for c in COLUMNS}
+    return Dataset(columns, meta)
