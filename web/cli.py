@@ -20,7 +20,9 @@ EXPERIMENTS = (
     "seed000-single-point",
     "seed000-continuous",
     "seed000-palpation",
+    "seed002",
 )
+DATASETS = ("seed002",)
 
 # Bad input of every kind (names, numbers, files) reaches the user as one line, never a trace.
 _EXPECTED_ERRORS = (UnknownRobotError, RobotFileError, ValueError, OSError)
@@ -31,6 +33,24 @@ def _add_json(parser: argparse.ArgumentParser) -> None:
         "--json",
         action="store_true",
         help="print exactly one JSON object on stdout (progress and warnings go to stderr)",
+    )
+
+
+def _add_seed002_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seed", type=int, default=0, help="seed002: the noise seed (default 0)")
+    parser.add_argument(
+        "--friction-spread",
+        type=float,
+        default=0.0,
+        metavar="SIGMA",
+        help="seed002: vary each run's friction coefficient by exp(SIGMA N(0,1)) (wear, "
+        "temperature; default 0, 002's fixed values)",
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="seed002: simulation processes (default: one per core)",
     )
 
 
@@ -146,7 +166,71 @@ def _parser() -> argparse.ArgumentParser:
         metavar="M_PER_S",
         help="impact: approach speeds in m/s (default 0.05 0.1 0.2)",
     )
+    experiment.add_argument(
+        "--duration",
+        type=float,
+        default=8.0,
+        metavar="S",
+        help="seed002: simulated seconds per run (default 8; 36 runs: 6 materials x 3 paths x "
+        "with and without the 50 N perturbation)",
+    )
+    experiment.add_argument(
+        "--dataset",
+        metavar="DIR",
+        help="seed002: train on this dataset (from `telehaptics dataset seed002`) instead of "
+        "generating one",
+    )
+    experiment.add_argument(
+        "--feature-sets",
+        nargs="+",
+        default=["paper", "measured", "contact"],
+        metavar="SET",
+        help="seed002: feature sets to evaluate, the first one reported at the top level "
+        "(paper: all of 002's signals; measured: a real arm's sensors only; contact: forces "
+        "and slip only, the live recognizer's)",
+    )
+    _add_seed002_options(experiment)
     _add_json(experiment)
+
+    dataset = sub.add_parser(
+        "dataset",
+        help="generate a paper's dataset (Parquet), in parallel over the cores",
+        description=(
+            "seed002: a Panda under 002's Cartesian impedance presses a steel sphere 5 mm into a "
+            "wall and traces triangular, rectangular and zigzag paths over steel, aluminium, "
+            "copper, ice, brass and Teflon, with and without a 50 N perturbation from t = 4 s. "
+            "Writes DIR/seed002.parquet (one row per sample at 250 Hz) and DIR/dataset.json "
+            "(what each column is, the materials' parameters and sources, the runs)."
+        ),
+    )
+    dataset.add_argument("name", help=f"dataset to generate: {', '.join(DATASETS)}", metavar="NAME")
+    dataset.add_argument("--out", required=True, metavar="DIR", help="folder (created if missing)")
+    dataset.add_argument(
+        "--duration",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="simulated seconds per run (default 10)",
+    )
+    dataset.add_argument(
+        "--materials",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="materials (default all six: steel aluminium copper ice brass teflon)",
+    )
+    dataset.add_argument(
+        "--paths",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="paths (default all three: triangular rectangular zigzag)",
+    )
+    dataset.add_argument(
+        "--repeats", type=int, default=1, help="runs per combination, each with its own noise"
+    )
+    _add_seed002_options(dataset)
+    _add_json(dataset)
 
     serve = sub.add_parser(
         "serve",
@@ -263,6 +347,91 @@ def _run_palpation(args: argparse.Namespace, out: Path, progress: Callable) -> d
     return run_palpation(args.robot, out_dir=out)
 
 
+def _seed002_spec(args: argparse.Namespace, **kw: Any) -> Any:
+    from teleop.experiments.seed002_dataset import DatasetSpec
+
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    if not args.duration > 0:
+        raise ValueError(f"--duration must be > 0, got {args.duration}")
+    return DatasetSpec(
+        duration_s=args.duration, seed=args.seed, friction_spread=args.friction_spread, **kw
+    )
+
+
+def _run_seed002(args: argparse.Namespace, out: Path, progress: Callable) -> dict[str, Any]:
+    from teleop.experiments.seed002 import run_seed002
+
+    if args.robot != "panda":
+        raise ValueError("seed002 is paper 002's Panda experiment: --robot must be panda")
+    return run_seed002(
+        out,
+        _seed002_spec(args),
+        feature_sets=tuple(args.feature_sets),
+        dataset_dir=Path(args.dataset) if args.dataset else None,
+        progress=progress,
+        workers=args.workers,
+    )
+
+
+def _dataset(args: argparse.Namespace) -> dict[str, Any]:
+    from teleop.experiments.seed002_dataset import write_dataset
+
+    if args.name not in DATASETS:
+        raise ValueError(f"unknown dataset {args.name!r}; available: {', '.join(DATASETS)}")
+    kw: dict[str, Any] = {"repeats": args.repeats}
+    if args.materials:
+        kw["materials"] = tuple(args.materials)
+    if args.paths:
+        kw["paths"] = tuple(args.paths)
+    spec = _seed002_spec(args, **kw)
+    runs = spec.runs()  # checks names and numbers before anything is written
+    out = Path(args.out)
+    with _progress(f"dataset {args.name}", "run") as progress:
+        meta = write_dataset(out, spec, lambda i: progress(i + 1, len(runs)), args.workers)
+    return {
+        "dataset": args.name,
+        "path": str(out / "seed002.parquet"),
+        "metadata": str(out / "dataset.json"),
+        "rows": meta["rows"],
+        "runs": len(meta["runs"]),
+        "rate_hz": meta["rate_hz"],
+        "columns": list(meta["columns"]),
+    }
+
+
+def _dataset_table(r: dict[str, Any]) -> str:
+    return (
+        f"dataset {r['dataset']}: {r['runs']} runs, {r['rows']} rows at {r['rate_hz']:g} Hz, "
+        f"{len(r['columns'])} columns\n  wrote {r['path']}\n  wrote {r['metadata']}"
+    )
+
+
+def _seed002_table(r: dict[str, Any]) -> str:
+    t = r["tracking_error_cm"]
+    lines = [
+        f"experiment seed002: {r['dataset']['runs']} runs, {r['dataset']['rows']} samples, "
+        f"windows of {r['windows']['length_s']:g} s",
+        f"  {'feature set':<12}{'random 70/30':>14}{'held-out paths':>16}{'AUC held-out':>14}",
+    ]
+    for name, fs in r["feature_sets"].items():
+        lines.append(
+            f"  {name:<12}{100 * fs['accuracy_random_split']:13.1f}%"
+            f"{100 * fs['accuracy_heldout_runs']:15.1f}%{fs['roc_auc_heldout_runs']:14.4f}"
+        )
+    lines.append(f"  002 reports {100 * r['paper']['accuracy_random_split']:.0f} % (random split)")
+    lines.append(f"  per class, held-out paths ({r['feature_set']} features):")
+    for c, s in r["per_class"].items():
+        lines.append(f"    {c:<10} P {s['precision']:.3f}  R {s['recall']:.3f}  F1 {s['f1']:.3f}")
+    lines.append(
+        f"  tracking error (largest per axis): nominal {t['nominal']:.2f} cm (002: < 1.5), "
+        f"50 N {t['perturbed']:.2f} cm (002: ~3)"
+    )
+    lines.append(f"  live model: {r['model']}")
+    lines += [f"  wrote {p}" for p in r["plots"]]
+    return "\n".join(lines)
+
+
 # Experiment name -> (progress unit, runner(args, output folder, progress hook)).
 _EXPERIMENT_RUNNERS: dict[str, tuple[str, Callable]] = {
     "impact": ("case", _run_impact),
@@ -271,6 +440,7 @@ _EXPERIMENT_RUNNERS: dict[str, tuple[str, Callable]] = {
     "seed000-single-point": ("material", _run_single_point),
     "seed000-continuous": ("run", _run_continuous),
     "seed000-palpation": ("phase", _run_palpation),
+    "seed002": ("step", _run_seed002),
 }
 
 
@@ -284,6 +454,8 @@ def _experiment(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _experiment_table(result: dict[str, Any]) -> str:
+    if result.get("experiment") == "seed002":
+        return _seed002_table(result)
     if "force_estimation_rmse_n" in result:
         return _seed001_table(result)
     if result.get("experiment") == "seed000-single-point":
@@ -501,6 +673,8 @@ def _main(args: argparse.Namespace, out: Any) -> int:
             result, table = _bench(args), bench_table
         elif args.command == "experiment":
             result, table = _experiment(args), _experiment_table
+        elif args.command == "dataset":
+            result, table = _dataset(args), _dataset_table
         elif args.command == "run":
             from teleop.scripted import load_script, run_script
 
