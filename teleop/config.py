@@ -114,6 +114,20 @@ class RuntimeConfig:
 
 
 @dataclass(frozen=True)
+class RecognitionConfig:
+    """Live surface recognition in sessions (002's classifier; see teleop/recognition.py).
+
+    Args:
+        model_path: a model from `telehaptics experiment seed002` (its surface_model.cbm);
+            empty: off.
+        period_s: a prediction every this much simulated time.
+    """
+
+    model_path: str = ""
+    period_s: float = 0.1
+
+
+@dataclass(frozen=True)
 class TeleopConfig:
     """Everything `teleop/` owns: script, master device, filter, mapping, controller, runtime."""
 
@@ -123,6 +137,7 @@ class TeleopConfig:
     mapping: MappingConfig = field(default_factory=MappingConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    recognition: RecognitionConfig = field(default_factory=RecognitionConfig)
 
 
 @dataclass(frozen=True)

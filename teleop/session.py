@@ -50,6 +50,7 @@ from teleop.master.sources import MasterSource, press_slide_path
 if TYPE_CHECKING:
     from teleop.force_laws import ContactEstimator
     from teleop.haptic_surface import HapticSurface
+    from teleop.recognition import SurfaceGuess, SurfaceRecognizer
 
 FADE_S = 0.05  # a hold fades the feedback to zero within this time
 CONTROLLER_MODES = ("impedance", "hybrid_force")
@@ -110,6 +111,8 @@ class StepSnapshot:
     # before the first contact).
     stiffness_n_per_m: float = float("nan")
     stiffness_std_n_per_m: float = float("nan")
+    # With teleop.recognition: the live classifier's latest guess of the material touched (002).
+    surface_guess: SurfaceGuess | None = None
 
 
 def _raw_array(raw: object) -> np.ndarray:
@@ -177,6 +180,15 @@ class Session:
                     self.robot, MpcConfig(), EkfConfig(k_walk=0.01), hybrid.joint_bandwidth_hz
                 )
         self._tau_prev: np.ndarray | None = None
+        self.recognizer: SurfaceRecognizer | None = None
+        if teleop.recognition.model_path:
+            # Imported here: sessions without recognition never load catboost.
+            from teleop.recognition import SurfaceRecognizer
+            from teleop.surface_model import load_model
+
+            self.recognizer = SurfaceRecognizer(
+                load_model(teleop.recognition.model_path), self.dt_s, teleop.recognition.period_s
+            )
         self.drive = (
             DriveSimulation(sensorless, self.robot.tau_max_nm, self.dt_s)
             if sensorless.enabled
@@ -391,6 +403,7 @@ class Session:
         t7 = clock()
         # 8. apply to the master (the device feels it next tick), publish the snapshot
         self._master = apply_feedback(master, fb)
+        guess = None if self.recognizer is None else self._recognize(dyn, contact)
         self.torque_saturations += control.saturated_joints
         snapshot = StepSnapshot(
             step=self.step_index,
@@ -418,6 +431,7 @@ class Session:
             estimated_force_world_n=_frozen(np.array(self._estimated, dtype=float)),
             predicted_normal=_ZERO3 if self._hybrid is None else _frozen(self._hybrid.s_n.copy()),
             amendment_m=0.0 if self._hybrid is None else self._hybrid.e_m,
+            surface_guess=guess,
             **self._stiffness(),
         )
         self.step_index += 1
@@ -425,6 +439,16 @@ class Session:
         stage[0], stage[1], stage[2], stage[3] = t1 - t0, t2 - t1, t3 - t2, t4 - t3
         stage[4], stage[5], stage[6], stage[7] = t5 - t4, t6 - t5, t7 - t6, t8 - t7
         return snapshot
+
+    def _recognize(self, dyn: SlaveDynamics, contact: ContactRecord) -> SurfaceGuess:
+        """Feeds the tick's contact to the live classifier (its slip: the tool's velocity
+        along the surface)."""
+        assert self.recognizer is not None
+        v = dyn.v_world_tool[:3]
+        n = contact.normal_world
+        slip = float(np.linalg.norm(v - (v @ n) * n)) if contact.in_contact else 0.0
+        friction = float(np.linalg.norm(contact.friction_force_world_n))
+        return self.recognizer.observe(self.step_index, contact.normal_force_n, friction, slip)
 
     def _stiffness(self) -> dict[str, float]:
         """The EKF's stiffness estimate for the snapshot (nan without one)."""

@@ -2,8 +2,10 @@
 
 A feature set names base signals (dataset columns, or `friction_ratio` derived from two of
 them); each window of `window` samples, taken every `hop` samples, gives the mean, SD, min and
-max of each. Windows whose mean normal force is under `MIN_NORMAL_FORCE_N` are not in contact:
-they are neither trained on nor classified.
+max of each. Windows whose mean normal force is under `MIN_NORMAL_FORCE_N` are not in contact,
+and windows whose mean slip speed is under `MIN_SLIP_SPEED_M_S` are not sliding (a tool at rest
+on a surface feels static friction, which names no material): neither is trained on nor
+classified.
 
 Three sets:
 
@@ -30,6 +32,7 @@ from teleop.experiments.seed002_sim import SIGNAL_COLUMNS
 FEATURE_VERSION = 1
 STATISTICS: tuple[str, ...] = ("mean", "std", "min", "max")
 MIN_NORMAL_FORCE_N = 1.0
+MIN_SLIP_SPEED_M_S = 0.01
 _SIMULATION_INTERNAL = (
     "friction_force_n",
     "normal_force_n",
@@ -100,16 +103,23 @@ def signal_matrix(columns: dict[str, np.ndarray], spec: WindowSpec) -> np.ndarra
     return np.stack(cols, axis=1)
 
 
-def window_features(signals: np.ndarray, normal_force_n: np.ndarray, spec: WindowSpec):
+def window_features(
+    signals: np.ndarray,
+    normal_force_n: np.ndarray,
+    slip_speed_m_s: np.ndarray,
+    spec: WindowSpec,
+) -> tuple[np.ndarray, np.ndarray]:
     """Features of every window of one continuous record.
 
     Args:
         signals: (n, s) base signals in `spec.signals` order.
         normal_force_n: (n,) the normal force (the in-contact test).
+        slip_speed_m_s: (n,) the tool's slip speed (the sliding test).
         spec: the windows.
 
     Returns:
-        (features (m, 4 s), starts (m,)): the windows in contact and their first sample index.
+        (features (m, 4 s), starts (m,)): the windows in sliding contact and their first sample
+        index.
     """
     signals = np.asarray(signals, dtype=float)
     n, s = signals.shape
@@ -120,7 +130,8 @@ def window_features(signals: np.ndarray, normal_force_n: np.ndarray, spec: Windo
     view = sliding_window_view(signals, spec.window, axis=0)[:: spec.hop]
     starts = np.arange(view.shape[0]) * spec.hop
     fn = sliding_window_view(np.asarray(normal_force_n, dtype=float), spec.window)[:: spec.hop]
-    keep = fn.mean(axis=1) >= MIN_NORMAL_FORCE_N
+    slip = sliding_window_view(np.asarray(slip_speed_m_s, dtype=float), spec.window)[:: spec.hop]
+    keep = (fn.mean(axis=1) >= MIN_NORMAL_FORCE_N) & (slip.mean(axis=1) >= MIN_SLIP_SPEED_M_S)
     view = view[keep]
     stats = np.stack(
         (view.mean(axis=2), view.std(axis=2), view.min(axis=2), view.max(axis=2)), axis=2

@@ -58,8 +58,8 @@ class SurfaceModel:
     spec: WindowSpec
     classes: tuple[str, ...]
 
-    def predict_proba(self, features: np.ndarray) -> np.ndarray:
-        """(m, k) class probabilities of (m, f) feature rows."""
+    def predict_proba(self, features: np.ndarray, threads: int = -1) -> np.ndarray:
+        """(m, k) class probabilities of (m, f) feature rows (threads -1: all cores)."""
         features = np.atleast_2d(np.asarray(features, dtype=float))
         n_features = len(self.spec.feature_names)
         if features.shape[1] != n_features:
@@ -67,7 +67,7 @@ class SurfaceModel:
                 f"surface model: expects {n_features} features ({self.spec.feature_set} set), "
                 f"got {features.shape[1]}"
             )
-        return self.classifier.predict_proba(features)
+        return self.classifier.predict_proba(features, thread_count=threads)
 
 
 def train(features: np.ndarray, labels: np.ndarray, spec: WindowSpec, params: TrainParams):

@@ -69,7 +69,12 @@ def windows(dataset: Dataset, spec: WindowSpec) -> dict[str, np.ndarray]:
         if idx.size == 0:
             continue
         run_cols = {name: cols[name][idx] for name in _needed(spec)}
-        feats, _ = window_features(signal_matrix(run_cols, spec), run_cols["normal_force_n"], spec)
+        feats, _ = window_features(
+            signal_matrix(run_cols, spec),
+            run_cols["normal_force_n"],
+            run_cols["slip_speed_m_s"],
+            spec,
+        )
         X.append(feats)
         m = feats.shape[0]
         material.append(np.full(m, cols["material"][idx[0]], dtype=object))
@@ -86,7 +91,7 @@ def windows(dataset: Dataset, spec: WindowSpec) -> dict[str, np.ndarray]:
 def _needed(spec: WindowSpec) -> set[str]:
     """Dataset columns the set's signals are computed from."""
     names = set(spec.signals) - {"friction_ratio"}
-    return names | {"normal_force_n", "friction_force_n"}
+    return names | {"normal_force_n", "friction_force_n", "slip_speed_m_s"}
 
 
 def _scores(model_classes: Sequence[str], true: np.ndarray, proba: np.ndarray) -> dict[str, Any]:
