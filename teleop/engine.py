@@ -30,6 +30,7 @@ import numpy as np
 
 from haptics.renderer import NORMAL_MODELS
 from scene.config import CONTACT_SURFACES
+from scene.materials import MATERIAL_NAMES
 from scene.robots import ROBOT_NAMES, robot_spec
 from teleop.config import Config
 from teleop.config_io import apply_overrides, config_from_dict, config_to_dict
@@ -94,6 +95,14 @@ _FIELDS: tuple[tuple[str, int], ...] = (
     ("controller_mode", 1),
     ("stiffness_n_per_m", 1),
     ("stiffness_std_n_per_m", 1),
+    # Live surface recognition (002): the material's index in MATERIAL_NAMES (-1: none yet or
+    # not sliding), its probability, the prediction's latency and the running p99.
+    ("recognition", 1),
+    ("surface_class", 1),
+    ("surface_probability", 1),
+    ("surface_latency_ms", 1),
+    ("surface_latency_p99_ms", 1),
+    ("surface_predictions", 1),
 )
 LAYOUT: dict[str, tuple[int, int]] = {}
 _offset = 0
@@ -227,6 +236,22 @@ def _snapshot_values(s: StepSnapshot, robot_index: int) -> dict[str, Any]:
         "predicted_normal": s.predicted_normal,
         "stiffness_n_per_m": s.stiffness_n_per_m,
         "stiffness_std_n_per_m": s.stiffness_std_n_per_m,
+        **_guess_values(s),
+    }
+
+
+def _guess_values(s: StepSnapshot) -> dict[str, float]:
+    """The recognizer's latest guess as snapshot fields (none without recognition)."""
+    g = s.surface_guess
+    if g is None:
+        return {"recognition": 0.0, "surface_class": -1.0}
+    known = g.material in MATERIAL_NAMES
+    return {
+        "recognition": 1.0,
+        "surface_class": float(MATERIAL_NAMES.index(g.material)) if known else -1.0,
+        "surface_probability": g.probability,
+        "surface_latency_ms": g.latency_ms,
+        "surface_predictions": float(g.predictions),
     }
 
 
@@ -507,6 +532,9 @@ class _EngineLoop:
             values.update(self.stats.summary(late_us))
             values["dropped"] = grid.dropped
             values.update(self.counters)
+            recognizer = session.recognizer
+            if recognizer is not None:
+                values["surface_latency_p99_ms"] = recognizer.latency_ms().get("p99", 0.0)
             if self.latencies:
                 p50, p99 = np.percentile(np.fromiter(self.latencies, float), (50.0, 99.0))
                 values.update(

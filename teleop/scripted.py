@@ -226,6 +226,7 @@ def run_script(script: Script, record: Path | None = None) -> dict[str, Any]:
     """
     steps = round(script.duration_s / script.config.scene.dt_s)
     normal, rejected = [], [0]
+    named: dict[str, int] = {}
     recorder = (
         Recorder(record, script.config, {"script": script.name, "script_text": script.text})
         if record is not None
@@ -235,6 +236,9 @@ def run_script(script: Script, record: Path | None = None) -> dict[str, Any]:
     def on_step(s: StepSnapshot) -> None:
         normal.append(s.render.normal_force_n)
         rejected[0] = s.rejected_targets
+        g = s.surface_guess
+        if g is not None and g.step == s.step and g.material:
+            named[g.material] = named.get(g.material, 0) + 1
         if recorder is not None:
             recorder.write(s)
 
@@ -242,6 +246,13 @@ def run_script(script: Script, record: Path | None = None) -> dict[str, Any]:
     try:
         with Session(script.config, source=script.source()) as session:
             drive(session, steps, script.events_by_step(), on_step)
+            recognition = None
+            if session.recognizer is not None:
+                recognition = {
+                    "named": named,
+                    "predictions": session.recognizer.guess.predictions,
+                    "latency_ms": session.recognizer.latency_ms(),
+                }
     finally:
         if recorder is not None:
             recorder.close()
@@ -254,6 +265,9 @@ def run_script(script: Script, record: Path | None = None) -> dict[str, Any]:
         "contact_share": round(float((fn > 0).mean()), 4),
         "max_normal_force_n": round(float(fn.max()), 4),
         "rejected_targets": rejected[0],
+        # With teleop.recognition: how often the live classifier named each material (in
+        # sliding contact) and its latency.
+        "recognition": recognition,
         "record": None if record is None else str(record),
     }
 

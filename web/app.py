@@ -16,6 +16,7 @@ import threading
 import time
 import warnings
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -649,6 +650,8 @@ class TeleopApp:
             if np.isfinite(k):
                 line += f"; stiffness {k:.0f} +- {f('stiffness_std_n_per_m'):.0f} N/m (EKF)"
             lines.append(line)
+        if f("recognition"):
+            lines.append(self._recognition_status(f))
         if f("recording"):
             lines.append(f"recording to `{self.engine.info.get('path', '?')}`")
         if self._script is not None:
@@ -661,6 +664,21 @@ class TeleopApp:
         if error:
             lines.append(f"**engine failed:** `{error.splitlines()[-1]}`")
         return "  \n".join(lines)
+
+    @staticmethod
+    def _recognition_status(f: Callable[[str], float]) -> str:
+        """The live classifier's line: the material it names, how sure, how fast."""
+        k = int(f("surface_class"))
+        latency = (
+            f"{f('surface_latency_ms'):.2f} ms (p99 {f('surface_latency_p99_ms'):.2f} ms), "
+            f"{f('surface_predictions'):.0f} predictions"
+        )
+        if k < 0:
+            return f"surface recognition: - (not sliding on a surface); last {latency}"
+        return (
+            f"surface recognition: **{MATERIAL_NAMES[k]}** "
+            f"{100 * f('surface_probability'):.0f} %; {latency}"
+        )
 
     def _scan_status(self, snap: np.ndarray) -> str:
         """The surface line: which surface renders, the scan behind it, and scan failures."""

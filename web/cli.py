@@ -37,6 +37,20 @@ def _add_json(parser: argparse.ArgumentParser) -> None:
 
 
 def _add_seed002_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--materials",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="seed002: materials (default all six: steel aluminium copper ice brass teflon)",
+    )
+    parser.add_argument(
+        "--paths",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="seed002: paths (default all three: triangular rectangular zigzag)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed002: the noise seed (default 0)")
     parser.add_argument(
         "--friction-spread",
@@ -213,20 +227,6 @@ def _parser() -> argparse.ArgumentParser:
         help="simulated seconds per run (default 10)",
     )
     dataset.add_argument(
-        "--materials",
-        nargs="+",
-        default=None,
-        metavar="NAME",
-        help="materials (default all six: steel aluminium copper ice brass teflon)",
-    )
-    dataset.add_argument(
-        "--paths",
-        nargs="+",
-        default=None,
-        metavar="NAME",
-        help="paths (default all three: triangular rectangular zigzag)",
-    )
-    dataset.add_argument(
         "--repeats", type=int, default=1, help="runs per combination, each with its own noise"
     )
     _add_seed002_options(dataset)
@@ -258,6 +258,12 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="simulate the master device and the operator's hand (the handle is "
         "pushed off the target by contact) instead of a kinematic master",
+    )
+    serve.add_argument(
+        "--surface-model",
+        metavar="FILE",
+        help="name the material under the tool live with this classifier (the "
+        "surface_model.cbm that `telehaptics experiment seed002` writes)",
     )
 
     run = sub.add_parser(
@@ -354,9 +360,15 @@ def _seed002_spec(args: argparse.Namespace, **kw: Any) -> Any:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
     if not args.duration > 0:
         raise ValueError(f"--duration must be > 0, got {args.duration}")
-    return DatasetSpec(
+    if args.materials:
+        kw["materials"] = tuple(args.materials)
+    if args.paths:
+        kw["paths"] = tuple(args.paths)
+    spec = DatasetSpec(
         duration_s=args.duration, seed=args.seed, friction_spread=args.friction_spread, **kw
     )
+    spec.runs()  # checks names and numbers before anything runs or is written
+    return spec
 
 
 def _run_seed002(args: argparse.Namespace, out: Path, progress: Callable) -> dict[str, Any]:
@@ -379,13 +391,8 @@ def _dataset(args: argparse.Namespace) -> dict[str, Any]:
 
     if args.name not in DATASETS:
         raise ValueError(f"unknown dataset {args.name!r}; available: {', '.join(DATASETS)}")
-    kw: dict[str, Any] = {"repeats": args.repeats}
-    if args.materials:
-        kw["materials"] = tuple(args.materials)
-    if args.paths:
-        kw["paths"] = tuple(args.paths)
-    spec = _seed002_spec(args, **kw)
-    runs = spec.runs()  # checks names and numbers before anything is written
+    spec = _seed002_spec(args, repeats=args.repeats)
+    runs = spec.runs()
     out = Path(args.out)
     with _progress(f"dataset {args.name}", "run") as progress:
         meta = write_dataset(out, spec, lambda i: progress(i + 1, len(runs)), args.workers)
@@ -599,6 +606,13 @@ def _serve(args: argparse.Namespace) -> int:
         config = replace(script.config, web=WebConfig(args.host, args.port))
     if args.device_master:
         config = replace(config, teleop=replace(config.teleop, master=MasterConfig(kind="device")))
+    if args.surface_model:
+        from teleop.config import RecognitionConfig
+        from teleop.surface_model import load_model
+
+        load_model(args.surface_model)  # a missing or stale model fails here, before the page
+        recognition = RecognitionConfig(model_path=str(Path(args.surface_model).resolve()))
+        config = replace(config, teleop=replace(config.teleop, recognition=recognition))
     from web.app import TeleopApp
 
     app = TeleopApp(config)

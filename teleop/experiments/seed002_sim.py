@@ -10,8 +10,8 @@ adds a constant f_ext = [50, 50, 50] N on the tool from t = 4 s.
 The paper (Simulink) prints no contact model; ours is the standard one for a sphere on a
 half-space (what Simscape's spatial contact computes with Hertz stiffness):
 
-- normal: Hertz spring F_s = (4/3) E* sqrt(R) d^(3/2) with E* = E / (1 - nu^2) of the wall (the
-  steel tool rigid, as 000 section 3.2.1 takes it), plus Hunt-Crossley damping
+- normal: Hertz spring F_s = (4/3) E* sqrt(R) d^(3/2) (000 eq 11) with E* = E / (1 - nu^2) of
+  the wall (the steel tool rigid, as 000 section 3.2.1 takes it), plus Hunt-Crossley damping
   lambda d^(3/2) d_dot with lambda = (3/2) (1 - e) K / v_ref (Hunt and Crossley 1975: e ~ 1 - alpha
   v_i, here at v_ref = 0.1 m/s), clamped so the wall never pulls;
 - friction: Coulomb, mu F_n, regularised as tanh(|v_t| / 1 mm/s) against the slip velocity of the
@@ -139,7 +139,7 @@ class WallContact:
 
 
 def hertz_gain(material: Material, radius_m: float) -> float:
-    """K of F_s = K d^(3/2) for a rigid sphere on the material's half-space: (4/3) E* sqrt(R)."""
+    """K of F_s = K d^(3/2) (000 eq 11) for a rigid sphere on a half-space: (4/3) E* sqrt(R)."""
     return 4.0 / 3.0 * material.effective_modulus_pa * math.sqrt(radius_m)
 
 
