@@ -256,6 +256,8 @@ def test_cli_experiment_json(tmp_path: Path):
     for p in r["plots"]:
         assert Path(p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert load_model(r["model"]).classes == ("ice", "steel")
+    live = r["live_sessions"]
+    assert set(live["per_material"]) == {"ice", "steel"} and live["predictions"] > 0
     bad = subprocess.run(
         [sys.executable, "-m", "web.cli", "dataset", "seed002", "--out", str(tmp_path / "d"),
          "--materials", "gold", "--json"],

@@ -7,6 +7,7 @@ import contextlib
 import json
 import sys
 from collections.abc import Callable, Iterator, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -273,6 +274,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument("script", help="the script file (.toml)")
     run.add_argument("--record", metavar="FILE", help="record the session to FILE (.mcap)")
+    run.add_argument(
+        "--surface-model",
+        metavar="FILE",
+        help="name the material under the tool with this classifier (see serve --surface-model)",
+    )
     _add_json(run)
 
     replay = sub.add_parser(
@@ -434,6 +440,12 @@ def _seed002_table(r: dict[str, Any]) -> str:
         f"  tracking error (largest per axis): nominal {t['nominal']:.2f} cm (002: < 1.5), "
         f"50 N {t['perturbed']:.2f} cm (002: ~3)"
     )
+    live = r["live_sessions"]
+    lines.append(
+        f"  live model in pybullet sessions: {100 * live['accuracy']:.1f} % of "
+        f"{live['predictions']} predictions; latency p50 {live['latency_ms']['p50']:.2f} ms, "
+        f"p99 {live['latency_ms']['p99']:.2f} ms"
+    )
     lines.append(f"  live model: {r['model']}")
     lines += [f"  wrote {p}" for p in r["plots"]]
     return "\n".join(lines)
@@ -586,11 +598,20 @@ def _replay_table(r: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _with_recognition(config: Any, model_path: str) -> Any:
+    """The config with live surface recognition on (the model checked first)."""
+    from teleop.config import RecognitionConfig
+    from teleop.surface_model import load_model
+
+    load_model(model_path)  # a missing or stale model fails here, before anything starts
+    recognition = RecognitionConfig(model_path=str(Path(model_path).resolve()))
+    return replace(config, teleop=replace(config.teleop, recognition=recognition))
+
+
 def _serve(args: argparse.Namespace) -> int:
     """Runs the browser session until Ctrl-C."""
     import signal
     import time
-    from dataclasses import replace
 
     from scene.config import RobotConfig
     from teleop.config import Config, WebConfig
@@ -607,12 +628,7 @@ def _serve(args: argparse.Namespace) -> int:
     if args.device_master:
         config = replace(config, teleop=replace(config.teleop, master=MasterConfig(kind="device")))
     if args.surface_model:
-        from teleop.config import RecognitionConfig
-        from teleop.surface_model import load_model
-
-        load_model(args.surface_model)  # a missing or stale model fails here, before the page
-        recognition = RecognitionConfig(model_path=str(Path(args.surface_model).resolve()))
-        config = replace(config, teleop=replace(config.teleop, recognition=recognition))
+        config = _with_recognition(config, args.surface_model)
     from web.app import TeleopApp
 
     app = TeleopApp(config)
@@ -692,9 +708,12 @@ def _main(args: argparse.Namespace, out: Any) -> int:
         elif args.command == "run":
             from teleop.scripted import load_script, run_script
 
-            result = run_script(
-                load_script(args.script), Path(args.record) if args.record else None
-            )
+            script = load_script(args.script)
+            if args.surface_model:
+                script = replace(
+                    script, config=_with_recognition(script.config, args.surface_model)
+                )
+            result = run_script(script, Path(args.record) if args.record else None)
             table = _run_table
         else:
             from teleop.scripted import replay_file

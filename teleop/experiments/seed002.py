@@ -12,6 +12,9 @@ Each for the `paper` feature set (what 002 trains on: the simulation's own conta
 included), and the `measured` and `contact` sets (see `surface_features`). The `contact` model,
 trained on all windows, is written as `surface_model.cbm` for live recognition in sessions.
 
+The live model is then checked where it will run: headless pybullet sessions that slide the tool
+on a block of each material (`live_sessions`).
+
 The impedance controller's tracking error is reported beside 002's: the largest per-axis error
 after the 1 s press-in, under 1.5 cm without perturbation and about 3 cm (x) under 50 N.
 """
@@ -48,6 +51,71 @@ PAPER = {
 }
 SETTLE_S = 1.0  # the press-in (0.5 s) and its transient are not tracking error
 MODEL_FILE = "surface_model.cbm"
+# The live check's master path (scenarios/slide_steel.toml): press 5 mm into the block, slide
+# +-40 mm along y twice, retreat. Master frame, m.
+_SLIDE_TIMES_S = (0.0, 1.0, 1.3, 1.8, 2.8, 3.8, 4.8, 5.3, 6.0)
+_SLIDE_POINTS_MM = (
+    (0, 0, 0), (0, 0, -55), (0, 0, -55), (0, -40, -55), (0, 40, -55), (0, -40, -55),
+    (0, 40, -55), (0, 0, -55), (0, 0, 0),
+)  # fmt: skip
+
+
+def live_sessions(model_path: Path, materials: Sequence[str]) -> dict[str, Any]:
+    """The live recognizer in headless pybullet sessions sliding on a block of each material.
+
+    The model was trained on the wall simulation; a session's contact is pybullet's (another
+    robot pose, another contact solver, the operator's path): the domain shift a deployed
+    classifier meets.
+
+    Args:
+        model_path: the contact-set model.
+        materials: the block's materials, one session each.
+
+    Returns:
+        {"accuracy", "per_material": {m: {"named": {m2: n}, "accuracy"}}, "latency_ms"}.
+    """
+    from dataclasses import replace
+
+    from teleop.config import Config, RecognitionConfig
+    from teleop.master.sources import WaypointPath
+    from teleop.session import Session
+
+    path = WaypointPath(np.array(_SLIDE_TIMES_S), 1e-3 * np.array(_SLIDE_POINTS_MM, dtype=float))
+    base = Config()
+    per_material: dict[str, Any] = {}
+    right = total = 0
+    latencies: list[float] = []
+    for material in materials:
+        config = replace(
+            base,
+            scene=replace(base.scene, block_material=material),
+            teleop=replace(base.teleop, recognition=RecognitionConfig(str(model_path))),
+        )
+        named: dict[str, int] = {}
+        with Session(config, source=path) as session:
+            for _ in range(round(path.duration_s / session.dt_s)):
+                g = session.step(session.dt_s).surface_guess
+                if g is not None and g.step == session.step_index - 1 and g.material:
+                    named[g.material] = named.get(g.material, 0) + 1
+                    latencies.append(g.latency_ms)
+        n = sum(named.values())
+        right += named.get(material, 0)
+        total += n
+        per_material[material] = {
+            "named": named,
+            "accuracy": named.get(material, 0) / n if n else float("nan"),
+        }
+    lat = np.asarray(latencies) if latencies else np.zeros(1)
+    return {
+        "accuracy": right / total if total else float("nan"),
+        "predictions": total,
+        "per_material": per_material,
+        "latency_ms": {
+            "p50": float(np.percentile(lat, 50)),
+            "p99": float(np.percentile(lat, 99)),
+            "max": float(lat.max()),
+        },
+    }
 
 
 def windows(dataset: Dataset, spec: WindowSpec) -> dict[str, np.ndarray]:
@@ -213,7 +281,7 @@ def run_seed002(
         WindowSpec(feature_set=name)  # raises naming the choices
     out_dir.mkdir(parents=True, exist_ok=True)
     n_runs = len(spec.runs()) if dataset_dir is None else 0
-    total = n_runs + len(feature_sets) + 1
+    total = n_runs + len(feature_sets) + 2
     if dataset_dir is None:
         dataset_dir = out_dir / "dataset"
 
@@ -240,6 +308,9 @@ def run_seed002(
     model_path = save_model(
         live, out_dir / MODEL_FILE, {"dataset": str(dataset_dir), "windows": len(contact["X"])}
     )
+    if progress is not None:
+        progress(total - 1, total)
+    live_check = live_sessions(model_path, live.classes)
     if progress is not None:
         progress(total, total)
     main = evaluations[feature_sets[0]]
@@ -280,6 +351,8 @@ def run_seed002(
         "windows": {"length_s": window / rate, "hop_s": hop / rate},
         "model": str(model_path),
         "model_classes": list(live.classes),
+        # The contact model in pybullet sessions sliding on each material (the domain shift).
+        "live_sessions": live_check,
         "plots": plots,
     }
     (out_dir / "seed002.json").write_text(json.dumps(result, indent=2) + "\n")
