@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from haptics.config import HapticsConfig
@@ -114,6 +115,53 @@ class RuntimeConfig:
 
 
 @dataclass(frozen=True)
+class SafetyConfig:
+    """Faults and the slave's safety limits (see teleop/safety.py).
+
+    Args:
+        stall_threshold_s: a gap between two ticks' starts longer than this is a fault (a host
+            pause): the slave holds, the feedback fades out.
+        resume_distance_m: after a fault the slave follows again once the master is back
+            within this distance of where it was when the fault struck (master frame).
+        max_contact_force_n: the slave's largest static contact force (ISO/TS 15066's
+            collaborative limits are of this order): the impedance target is kept from asking
+            more, backing off along the contact normal.
+        joint_margin_rad: a virtual spring-damper pushes a joint back once it is this close
+            to its URDF limit.
+        joint_wall_stiffness_nm_per_rad, joint_wall_damping_nm_s_per_rad: that spring-damper.
+        velocity_damping_nm_s_per_rad: damping on the part of a joint speed over its URDF
+            limit.
+    """
+
+    stall_threshold_s: float = 0.02
+    resume_distance_m: float = 0.005
+    max_contact_force_n: float = 50.0
+    joint_margin_rad: float = 0.05
+    joint_wall_stiffness_nm_per_rad: float = 200.0
+    joint_wall_damping_nm_s_per_rad: float = 5.0
+    velocity_damping_nm_s_per_rad: float = 5.0
+
+    def __post_init__(self) -> None:
+        for name in (
+            "stall_threshold_s",
+            "resume_distance_m",
+            "max_contact_force_n",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"teleop.safety: {name} must be > 0, got {value}")
+        for name in (
+            "joint_margin_rad",
+            "joint_wall_stiffness_nm_per_rad",
+            "joint_wall_damping_nm_s_per_rad",
+            "velocity_damping_nm_s_per_rad",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"teleop.safety: {name} must be >= 0, got {value}")
+
+
+@dataclass(frozen=True)
 class RecognitionConfig:
     """Live surface recognition in sessions (002's classifier; see teleop/recognition.py).
 
@@ -138,6 +186,7 @@ class TeleopConfig:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     recognition: RecognitionConfig = field(default_factory=RecognitionConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
 
 
 @dataclass(frozen=True)

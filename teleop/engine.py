@@ -34,10 +34,15 @@ from scene.materials import MATERIAL_NAMES
 from scene.robots import ROBOT_NAMES, robot_spec
 from teleop.config import Config
 from teleop.config_io import apply_overrides, config_from_dict, config_to_dict
-from teleop.events import Hold, event_from_dict
+from teleop.events import Hold, Stall, event_from_dict
 from teleop.master.sources import SampleStream
 from teleop.recording import Recorder
-from teleop.runtime import DeadlineGrid, MonotonicClock, request_realtime_priority
+from teleop.runtime import (
+    DeadlineGrid,
+    MonotonicClock,
+    request_realtime_priority,
+    stall_gap_ns,
+)
 from teleop.scan_worker import ScanWorker, load_reconstruction, save_reconstruction, scan_request
 from teleop.session import CONTROLLER_MODES, Session, StepSnapshot
 
@@ -103,6 +108,16 @@ _FIELDS: tuple[tuple[str, int], ...] = (
     ("surface_latency_ms", 1),
     ("surface_latency_p99_ms", 1),
     ("surface_predictions", 1),
+    # Faults and safety limits: host stalls seen, faults the session took, whether it holds
+    # after one and how far the master is from where it held, the limits' counters
+    # (session.LIMIT_NAMES order).
+    ("stalls", 1),
+    ("faults", 1),
+    ("faulted", 1),
+    ("resume_distance_m", 1),
+    ("fault_master_m", 3),
+    ("last_stall_ms", 1),
+    ("limit_hits", 5),
 )
 LAYOUT: dict[str, tuple[int, int]] = {}
 _offset = 0
@@ -237,6 +252,11 @@ def _snapshot_values(s: StepSnapshot, robot_index: int) -> dict[str, Any]:
         "stiffness_n_per_m": s.stiffness_n_per_m,
         "stiffness_std_n_per_m": s.stiffness_std_n_per_m,
         **_guess_values(s),
+        "faults": s.faults,
+        "faulted": float(s.faulted),
+        "resume_distance_m": s.resume_distance_m,
+        "fault_master_m": s.fault_master_m,
+        "limit_hits": s.limit_hits,
     }
 
 
@@ -315,7 +335,10 @@ class _EngineLoop:
             "rebuilds": 0,
             "targets_received": 0,
             "rejected_commands": 0,
+            "stalls": 0,
         }
+        self.last_stall_ms = 0.0
+        self.previous_start_ns: int | None = None
         # Drag latency: a sample pushed at step k is reached by the upsampled target (so the
         # slave's target starts moving to it) delay/dt steps later; timed from the UI's event.
         self.pending: deque[tuple[int, float]] = deque()
@@ -500,6 +523,7 @@ class _EngineLoop:
                     self.counters["rebuilds"] += 1
                     conn.send(("rebuilt", {"robot": self.config.robot.name}))
                     grid.restart()  # the rebuild took a while: start afresh, drop nothing
+                    self.previous_start_ns = None  # and that wait is no stall
                     continue
                 self._tick(grid, start, lateness, late_us)
                 grid.advance()
@@ -511,6 +535,19 @@ class _EngineLoop:
     def _tick(self, grid: DeadlineGrid, start: int, lateness: int, late_us: float) -> None:
         session = self.session
         t0 = time.perf_counter_ns()
+        gap_ns = stall_gap_ns(
+            self.previous_start_ns, start, round(self.config.teleop.safety.stall_threshold_s * 1e9)
+        )
+        self.previous_start_ns = start
+        if gap_ns:
+            # A host pause: a fault. Simulated time still advances one step (the dropped slots
+            # are not simulated); the session holds until the master is back.
+            self.counters["stalls"] += 1
+            self.last_stall_ms = 1e-6 * gap_ns
+            session.command(Stall(1e-9 * gap_ns))
+            self.conn.send(
+                ("fault", {"kind": "stall", "gap_ms": self.last_stall_ms, "t_s": session.t_s})
+            )
         self._poll_scan()
         if not self.holding and time.monotonic() - self.last_target_wall > self.engine.watchdog_s:
             session.command(Hold(True))
@@ -543,6 +580,7 @@ class _EngineLoop:
                     drag_samples=len(self.latencies),
                 )
         values["recording"] = 0.0 if self.recorder is None else 1.0
+        values["last_stall_ms"] = self.last_stall_ms
         surface = session.surface
         values["surface_mode"] = CONTACT_SURFACES.index(self.config.scene.contact_surface)
         values["controller_mode"] = CONTROLLER_MODES.index(self.config.teleop.controller.mode)
@@ -600,9 +638,11 @@ class Engine:
             self.scan_worker.release_engine_end()
         self.error: str | None = None
         self.info: dict[str, Any] = {}
-        self.rejected: list[dict[str, Any]] = []  # commands the engine refused, with why
+        # The latest of each (bounded: a session runs for hours).
+        self.rejected: deque[dict[str, Any]] = deque(maxlen=100)  # refused commands, with why
         self.scan: dict[str, Any] | None = None  # the latest scan the engine published
-        self.scan_failures: list[dict[str, Any]] = []
+        self.scan_failures: deque[dict[str, Any]] = deque(maxlen=100)
+        self.faults: deque[dict[str, Any]] = deque(maxlen=100)  # stalls the engine reported
         self._wait_for("ready", start_timeout_s)
 
     def _wait_for(self, kind: str, timeout_s: float) -> dict[str, Any]:
@@ -671,6 +711,8 @@ class Engine:
                 self.scan = payload
             elif kind == "scan_failed":
                 self.scan_failures.append(payload)
+            elif kind == "fault":
+                self.faults.append(payload)
         if self.error is None and not self.process.is_alive():
             self.error = f"engine process exited (code {self.process.exitcode})"
         return self.error

@@ -65,10 +65,23 @@ class MoveObject:
     kind: str = "move"
 
 
-Event = Clutch | Hold | SetMaterial | SetFriction | AddObstacle | MoveObject
+@dataclass(frozen=True)
+class Stall:
+    """A fault: the loop's clock jumped by `gap_s` (a host pause) past the stall threshold.
+
+    The slave holds its pose and the feedback fades out (as for `Hold`); it follows again once
+    the master is back within `teleop.safety.resume_distance_m` of where it was at the fault.
+    """
+
+    gap_s: float
+    kind: str = "stall"
+
+
+Event = Clutch | Hold | SetMaterial | SetFriction | AddObstacle | MoveObject | Stall
 EVENT_KINDS: dict[str, type] = {
     "clutch": Clutch,
     "hold": Hold,
+    "stall": Stall,
     "material": SetMaterial,
     "friction": SetFriction,
     "obstacle": AddObstacle,

@@ -211,6 +211,18 @@ def request_realtime_priority(priority: int = 50) -> str:
         return f"other (SCHED_FIFO refused: {err})"
 
 
+def stall_gap_ns(previous_start_ns: int | None, start_ns: int, threshold_ns: int) -> int:
+    """The gap between two ticks' starts when it is a stall (over `threshold_ns`), else 0.
+
+    A stall is a fault, not lateness: the whole host paused (tens to hundreds of ms here), so
+    the slave must not act on a master sample that old.
+    """
+    if previous_start_ns is None:
+        return 0
+    gap = start_ns - previous_start_ns
+    return gap if gap > threshold_ns else 0
+
+
 class DeadlineGrid:
     """The 1 kHz deadline grid: wait for the next slot, never burst, count the slots skipped.
 

@@ -28,6 +28,7 @@ from teleop.events import (
     MoveObject,
     SetFriction,
     SetMaterial,
+    Stall,
 )
 from teleop.force_control import (
     HybridState,
@@ -46,6 +47,7 @@ from teleop.master.device import (
 from teleop.master.filters import motion_filter
 from teleop.master.mapping import FixedMapping, map_step, mapping_init
 from teleop.master.sources import MasterSource, press_slide_path
+from teleop.safety import cap_contact_depth, enforce_joint_limits
 
 if TYPE_CHECKING:
     from teleop.force_laws import ContactEstimator
@@ -69,6 +71,10 @@ STAGE_NAMES: tuple[str, ...] = (
 
 _ZERO3 = np.zeros(3)
 _ZERO3.flags.writeable = False
+# What the safety limits count, in `StepSnapshot.limit_hits` order: ticks x joints in a joint
+# margin, over a speed limit, clamped at an effort limit; ticks the target was clipped to the
+# workspace box; ticks the contact-force cap moved the target.
+LIMIT_NAMES: tuple[str, ...] = ("joint_position", "joint_velocity", "torque", "box", "force_cap")
 
 
 @dataclass(frozen=True)
@@ -113,6 +119,13 @@ class StepSnapshot:
     stiffness_std_n_per_m: float = float("nan")
     # With teleop.recognition: the live classifier's latest guess of the material touched (002).
     surface_guess: SurfaceGuess | None = None
+    # Faults (stalls) and safety limits: whether the slave holds after a fault, how many there
+    # were, how far the master still is from where the fault held it, the limits' counters.
+    faulted: bool = False
+    faults: int = 0
+    resume_distance_m: float = 0.0
+    fault_master_m: np.ndarray = field(default_factory=lambda: _ZERO3)  # the pose to return to
+    limit_hits: tuple[int, ...] = (0, 0, 0, 0, 0)
 
 
 def _raw_array(raw: object) -> np.ndarray:
@@ -161,9 +174,15 @@ class Session:
                 f"{', '.join(CONTROLLER_MODES)}"
             )
         sensorless = config.haptics.sensorless
+        self._safety = teleop.safety
         if teleop.controller.mode == "hybrid_force":
             hybrid = teleop.controller.hybrid
             check_hybrid(hybrid, self.dt_s)
+            if hybrid.desired_force_n > self._safety.max_contact_force_n:
+                raise ValueError(
+                    f"teleop.controller.hybrid: desired_force_n={hybrid.desired_force_n} is over "
+                    f"teleop.safety.max_contact_force_n={self._safety.max_contact_force_n}"
+                )
             if hybrid.force_source == "estimated" and not sensorless.enabled:
                 raise ValueError(
                     "teleop.controller.hybrid: force_source='estimated' needs "
@@ -242,6 +261,14 @@ class Session:
         self._clutch = False
         self._held = False
         self._fade = 1.0  # feedback gain: falls to 0 within FADE_S of a hold, rises after it
+        # A fault (a stall) holds like `Hold` but resumes only once the master is back within
+        # resume_distance_m of where it was on the last tick before the fault.
+        self._fault = False
+        self.faults = 0
+        self._fault_master_m: np.ndarray | None = None
+        self._last_master_m: np.ndarray | None = None
+        self._resume_distance_m = 0.0
+        self.limit_hits = [0] * len(LIMIT_NAMES)
         self.step_index = 0
         self.scene_version = 0  # scene changes applied (obstacles, materials)
         self.torque_saturations = 0
@@ -300,6 +327,13 @@ class Session:
             elif isinstance(event, MoveObject):
                 self.world.move_box(event.object, event.center_m)
                 scene_changed = True
+            elif isinstance(event, Stall):
+                if not (math.isfinite(event.gap_s) and event.gap_s >= 0):
+                    raise ValueError(f"stall: gap_s must be >= 0, got {event.gap_s}")
+                self.faults += 1
+                if not self._fault:
+                    self._fault = True
+                    self._fault_master_m = self._last_master_m
             else:
                 raise ValueError(f"session: unknown event {event!r}")
             applied.append(event)
@@ -352,27 +386,60 @@ class Session:
         )
         t2 = clock()
         # 3. map master -> slave target (scale, clutch, offset, box, speed limits)
+        filtered = np.asarray(filtered, dtype=float)
+        if self._fault:
+            self._fault_step(filtered)
         self._mapping_state, target = map_step(
             self._mapping_state,
             self.mapping,
             self.config.teleop.mapping,
             filtered,
-            self._clutch or self._held,
+            self._clutch or self._held or self._fault,
             dt,
         )
+        self._last_master_m = filtered
+        hits = self.limit_hits
+        if self._mapping_state.clipped:
+            hits[3] += 1
         t3 = clock()
         # 4. slave controller -> joint torques (the dynamics terms are shared with the renderer)
         q, qd = self.world.joint_state()
         dyn = slave_dynamics(self.robot, self._data, q, qd)
         if self._hybrid is None:
+            sensed = self._sensed
+            if sensed is not None and sensed.in_contact:
+                # The force cap: the target no deeper than max_contact_force / k_n.
+                target, capped = cap_contact_depth(
+                    target,
+                    dyn.p_world_tool,
+                    sensed.normal_world,
+                    self._gains.stiffness[:3],
+                    self._safety.max_contact_force_n,
+                )
+                hits[4] += capped
             control = cartesian_impedance(
                 self.robot, dyn, target, self.mapping.R_world_tool, self._gains, dt
             )
         else:
             control = self._hybrid_control(dyn, target)
-        tau_link = (
-            control.tau_nm if self.drive is None else self.drive.link_torque(control.tau_nm, dyn)
+        robot = self.robot
+        limited = enforce_joint_limits(
+            control.tau_nm,
+            q,
+            qd,
+            robot.q_lower_rad,
+            robot.q_upper_rad,
+            robot.v_max_rad_s,
+            robot.tau_max_nm,
+            self._safety,
         )
+        tau = limited.tau_nm
+        hits[0] += limited.position_hits
+        hits[1] += limited.velocity_hits
+        hits[2] += limited.torque_hits + control.saturated_joints
+        if self._hybrid is not None:
+            self._tau_prev = tau  # the EKF sees the torque the arm got
+        tau_link = tau if self.drive is None else self.drive.link_torque(tau, dyn)
         self.world.apply_torques(tau_link)
         t4 = clock()
         # 5. physics step
@@ -396,9 +463,10 @@ class Session:
             RenderInput(dyn, control.tau_task_nm, contact, master_velocity, t_s)
         )
         fb = render.feedback_force_n
-        if self._held or self._fade < 1.0:
+        holding = self._held or self._fault
+        if holding or self._fade < 1.0:
             step = dt / FADE_S
-            self._fade = max(0.0, self._fade - step) if self._held else min(1.0, self._fade + step)
+            self._fade = max(0.0, self._fade - step) if holding else min(1.0, self._fade + step)
             fb = fb * self._fade
         t7 = clock()
         # 8. apply to the master (the device feels it next tick), publish the snapshot
@@ -415,7 +483,7 @@ class Session:
             slave_target_world_m=_frozen(target.copy()),
             q_rad=_frozen(q),
             qd_rad_s=_frozen(qd),
-            tau_nm=_frozen(control.tau_nm),
+            tau_nm=_frozen(tau),
             tool_world_m=_frozen(dyn.p_world_tool),
             tool_velocity_world_m_s=_frozen(dyn.v_world_tool[:3]),
             contact=contact,
@@ -432,6 +500,13 @@ class Session:
             predicted_normal=_ZERO3 if self._hybrid is None else _frozen(self._hybrid.s_n.copy()),
             amendment_m=0.0 if self._hybrid is None else self._hybrid.e_m,
             surface_guess=guess,
+            faulted=self._fault,
+            faults=self.faults,
+            resume_distance_m=self._resume_distance_m,
+            fault_master_m=(
+                _ZERO3 if self._fault_master_m is None else _frozen(self._fault_master_m.copy())
+            ),
+            limit_hits=tuple(hits),
             **self._stiffness(),
         )
         self.step_index += 1
@@ -439,6 +514,22 @@ class Session:
         stage[0], stage[1], stage[2], stage[3] = t1 - t0, t2 - t1, t3 - t2, t4 - t3
         stage[4], stage[5], stage[6], stage[7] = t5 - t4, t6 - t5, t7 - t6, t8 - t7
         return snapshot
+
+    def _fault_step(self, master_m: np.ndarray) -> None:
+        """While faulted: hold the mapping at the pre-fault master pose; once the feedback has
+        faded out, release as soon as the master is back near that pose (the mapping's clutch
+        release then keeps the slave where it held)."""
+        anchor = self._fault_master_m
+        state = self._mapping_state
+        if anchor is None:  # a fault before the first tick: hold wherever the master is
+            anchor = self._fault_master_m = master_m
+        if state.target_m is not None and not state.clutched:
+            # Clutched at the pre-fault master: the held target is where that master put it.
+            self._mapping_state = replace(state, clutched=True, master_at_clutch_m=anchor)
+        self._resume_distance_m = float(np.linalg.norm(master_m - anchor))
+        if self._fade == 0.0 and self._resume_distance_m <= self._safety.resume_distance_m:
+            self._fault = False
+            self._fault_master_m = None
 
     def _recognize(self, dyn: SlaveDynamics, contact: ContactRecord) -> SurfaceGuess:
         """Feeds the tick's contact to the live classifier (its slip: the tool's velocity

@@ -200,6 +200,10 @@ class TeleopApp:
         self.handle = scene.add_icosphere(
             "/handle", radius=0.012, color=(60, 140, 255), position=self.anchor
         )
+        # After a fault: where to bring the master back to (hidden otherwise).
+        self.fault_ghost = scene.add_icosphere(
+            "/fault_pose", radius=0.02, color=(255, 150, 0), opacity=0.5, visible=False
+        )
         self.contact_arrow = scene.add_arrows(
             "/contact_force",
             np.zeros((1, 2, 3)),
@@ -295,6 +299,8 @@ class TeleopApp:
             self.show_cloud = gui.add_checkbox("Show cloud", True)
             scan = gui.add_button("Scan")
             obstacle = gui.add_button("Add obstacle")
+        with gui.add_folder("Safety limits", expand_by_default=False):
+            self.safety_md = gui.add_markdown(self._limits_text(cfg))
         with gui.add_folder("Normal-force assist (001)"):
             assist = gui.add_checkbox(
                 "Assist",
@@ -623,6 +629,13 @@ class TeleopApp:
         # handle off the target (with a device master), and this line shows by how much.
         target_world = self.anchor + scale * snap_field(snap, "master_target_m")
         self.offset_line.points = np.array([[target_world, handle_world]])
+        faulted = snap_field(snap, "faulted")[0] > 0
+        if faulted:
+            self.fault_ghost.position = tuple(
+                self.anchor + scale * snap_field(snap, "fault_master_m")
+            )
+        if self.fault_ghost.visible != faulted:
+            self.fault_ghost.visible = faulted
 
     def _status(self, snap: np.ndarray) -> str:
         def f(name: str) -> float:
@@ -638,6 +651,7 @@ class TeleopApp:
             f"contact: {model}, normal {f('normal_force_n'):.2f} N, "
             f"penetration {1e3 * f('penetration_m'):.2f} mm",
         ]
+        lines += self._safety_status(f, snap_field(snap, "limit_hits"))
         lines.append(self._scan_status(snap))
         if f("controller_mode"):
             est = float(np.linalg.norm(snap_field(snap, "estimated_force_n")))
@@ -664,6 +678,37 @@ class TeleopApp:
         if error:
             lines.append(f"**engine failed:** `{error.splitlines()[-1]}`")
         return "  \n".join(lines)
+
+    @staticmethod
+    def _limits_text(cfg: Config) -> str:
+        """The limits in force (all from Config), for the Safety folder."""
+        safety, box = cfg.teleop.safety, cfg.teleop.mapping.slave_box_half_m
+        return "  \n".join(
+            [
+                f"stall fault: a tick gap over {1e3 * safety.stall_threshold_s:g} ms; resumes "
+                f"within {1e3 * safety.resume_distance_m:g} mm of the held pose",
+                f"contact force on the slave: <= {safety.max_contact_force_n:g} N",
+                "workspace box (half extents, mm): " + " x ".join(f"{1e3 * h:g}" for h in box),
+                f"joint limits: URDF, virtual walls {safety.joint_margin_rad:g} rad inside; "
+                "URDF speed and effort limits",
+                f"feedback to the master: <= {cfg.haptics.max_feedback_force_n:g} N (last)",
+            ]
+        )
+
+    @staticmethod
+    def _safety_status(f: Callable[[str], float], hits: np.ndarray) -> list[str]:
+        """The fault state (a stall holds the slave) and the limits' counters."""
+        lines = []
+        if f("faulted"):
+            lines.append(
+                f"**FAULT: host stall ({f('last_stall_ms'):.0f} ms), the slave holds.** Bring "
+                f"the master back to the held pose ({1e3 * f('resume_distance_m'):.0f} mm away)"
+            )
+        names = ("joint", "speed", "torque", "box", "force cap")
+        counts = ", ".join(f"{n} {int(h)}" for n, h in zip(names, hits, strict=True))
+        faults = f"{f('faults'):.0f} faults ({f('stalls'):.0f} stalls seen)"
+        lines.append(f"safety: {faults}; limits hit: {counts}")
+        return lines
 
     @staticmethod
     def _recognition_status(f: Callable[[str], float]) -> str:

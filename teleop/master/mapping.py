@@ -85,6 +85,7 @@ class MappingState:
     velocity_m_s: (3,) its last velocity.
     clutched: whether the clutch was held last tick.
     master_at_clutch_m: the master position when the clutch was pressed.
+    clipped: whether the last target was clipped to the slave's box.
     """
 
     offset_m: np.ndarray
@@ -92,6 +93,7 @@ class MappingState:
     velocity_m_s: np.ndarray | None = None
     clutched: bool = False
     master_at_clutch_m: np.ndarray | None = None
+    clipped: bool = False
 
 
 def mapping_init() -> MappingState:
@@ -135,7 +137,7 @@ def map_step(
             dv = _limit(velocity - state.velocity_m_s, config.max_accel_m_s2 * dt_s)
             velocity = state.velocity_m_s + dv
         target = state.target_m + velocity * dt_s
-    return MappingState(offset, target, velocity, False, None), target
+    return MappingState(offset, target, velocity, False, None, not inside), target
 
 
 def _limit(v: np.ndarray, max_norm: float) -> np.ndarray:

@@ -1,0 +1,119 @@
+"""The slave's safety limits as pure functions: joint limits on every command, a contact-force cap.
+
+The order in `Session.step`: the mapping keeps the target in the workspace box, the force cap
+moves it out of the surface far enough that the impedance cannot press harder than the limit,
+the controller computes torques, and `enforce_joint_limits` adds virtual walls at the joint
+limits and damping over the speed limits before the final clamp to the effort limits. The
+feedback clamp to the device maximum stays the last step of the haptic chain (the renderer).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from teleop.config import SafetyConfig
+
+
+@dataclass(frozen=True)
+class JointLimitResult:
+    """What the joint limits did to one command.
+
+    Attributes:
+        tau_nm: (nq,) the command after the walls, the speed damping and the effort clamp.
+        position_hits, velocity_hits, torque_hits: joints that were in their margin, over their
+            speed limit, or clamped at their effort limit.
+    """
+
+    tau_nm: np.ndarray
+    position_hits: int
+    velocity_hits: int
+    torque_hits: int
+
+
+def enforce_joint_limits(
+    tau_nm: np.ndarray,
+    q_rad: np.ndarray,
+    qd_rad_s: np.ndarray,
+    q_lower_rad: np.ndarray,
+    q_upper_rad: np.ndarray,
+    v_max_rad_s: np.ndarray,
+    tau_max_nm: np.ndarray,
+    cfg: SafetyConfig,
+) -> JointLimitResult:
+    """Joint position, velocity and effort limits on a torque command.
+
+    Within `joint_margin_rad` of a limit a spring-damper pushes the joint back (damping only
+    while it still moves toward the limit); over its speed limit a joint is damped on the
+    excess; the result is clamped to the effort limits.
+
+    Args:
+        tau_nm, q_rad, qd_rad_s: (nq,) the command and the joint state.
+        q_lower_rad, q_upper_rad, v_max_rad_s, tau_max_nm: (nq,) the URDF's limits.
+        cfg: the safety section.
+
+    Returns:
+        The limited command and what each limit did.
+    """
+    tau = np.asarray(tau_nm, dtype=float)
+    q, qd = np.asarray(q_rad, dtype=float), np.asarray(qd_rad_s, dtype=float)
+    assert tau.shape == q.shape == qd.shape == q_lower_rad.shape, (tau.shape, q.shape)
+    m = cfg.joint_margin_rad
+    into_lo = (q_lower_rad + m) - q  # > 0: inside the lower margin
+    into_hi = q - (q_upper_rad - m)  # > 0: inside the upper margin
+    lo, hi = into_lo > 0.0, into_hi > 0.0
+    over = np.abs(qd) > v_max_rad_s
+    extra = None
+    if lo.any() or hi.any():
+        k, d = cfg.joint_wall_stiffness_nm_per_rad, cfg.joint_wall_damping_nm_s_per_rad
+        extra = np.zeros_like(tau)
+        extra[lo] += k * into_lo[lo] - d * np.minimum(qd[lo], 0.0)
+        extra[hi] -= k * into_hi[hi] + d * np.maximum(qd[hi], 0.0)
+    if over.any():
+        extra = np.zeros_like(tau) if extra is None else extra
+        excess = qd[over] - np.sign(qd[over]) * v_max_rad_s[over]
+        extra[over] -= cfg.velocity_damping_nm_s_per_rad * excess
+    if extra is not None:
+        tau = tau + extra
+    clamped = np.abs(tau) > tau_max_nm
+    if clamped.any():
+        tau = np.clip(tau, -tau_max_nm, tau_max_nm)
+    return JointLimitResult(
+        tau, int(np.count_nonzero(lo | hi)), int(np.count_nonzero(over)), int(clamped.sum())
+    )
+
+
+def cap_contact_depth(
+    target_world_m: np.ndarray,
+    tool_world_m: np.ndarray,
+    normal_world: np.ndarray,
+    stiffness_n_per_m: np.ndarray,
+    max_force_n: float,
+) -> tuple[np.ndarray, bool]:
+    """Moves an impedance target out of a surface so its static force stays under the limit.
+
+    The impedance pushes with about K (target - tool); along the contact normal n (out of the
+    surface, into the tool) that is k_n (tool - target) . n with k_n = n^T K n. A target deeper
+    than max_force / k_n behind the tool is moved back along n to that depth.
+
+    Args:
+        target_world_m: (3,) the impedance target.
+        tool_world_m: (3,) the tool's centre.
+        normal_world: (3,) unit contact normal (zero: no contact, nothing to cap).
+        stiffness_n_per_m: (3,) the translational stiffness diagonal.
+        max_force_n: the limit.
+
+    Returns:
+        (the target, whether it was moved).
+    """
+    n = np.asarray(normal_world, dtype=float)
+    assert n.shape == (3,), n.shape
+    k_n = float(np.dot(np.asarray(stiffness_n_per_m, dtype=float) * n, n))
+    if k_n <= 0.0:
+        return target_world_m, False
+    depth = float(np.dot(np.asarray(tool_world_m) - target_world_m, n))
+    allowed = max_force_n / k_n
+    if depth <= allowed:
+        return target_world_m, False
+    return target_world_m + (depth - allowed) * n, True
