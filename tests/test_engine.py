@@ -131,7 +131,7 @@ def test_the_engine_records_a_replayable_session(engine: Engine, tmp_path) -> No
     from teleop.scripted import replay
 
     report = replay(recording, tolerance=0.0)
-    assert report["ok"], report["deviation"]
+    assert report["ok"], (report["deviation"], recording.events[:20], recording.config.robot)
 
 
 def _wait_value(engine: Engine, name: str, predicate, timeout_s: float) -> np.ndarray:
@@ -234,3 +234,25 @@ def test_the_normal_force_assist_holds_the_force_in_the_engine() -> None:
     # stream runs against a slower simulated clock (the deterministic tests hold it to 2-15 %).
     assert abs(float(np.median(forces)) - 20.0) < 8.0, np.median(forces)
     assert abs(estimated - 20.0) < 6.0
+
+
+def test_a_host_stall_is_a_fault_and_the_session_resumes(engine: Engine) -> None:
+    """SIGSTOP pauses the engine process as the VM's own pauses do: the next tick sees the gap,
+    counts a stall, takes the fault (the slave holds) and reports it; the master never moved,
+    so once the feedback has faded the slave follows again."""
+    engine.send("target", [0.0, 0.0, 0.0])
+    time.sleep(0.2)
+    stalls = field(engine.snapshot(), "stalls")[0]
+    faults = field(engine.snapshot(), "faults")[0]
+    os.kill(engine.process.pid, signal.SIGSTOP)
+    time.sleep(0.15)
+    os.kill(engine.process.pid, signal.SIGCONT)
+    snap = _wait(engine, "faults", lambda f: f[0] > faults, timeout_s=5.0)
+    assert field(snap, "last_stall_ms")[0] >= 100.0
+    _wait(engine, "stalls", lambda s: s[0] > stalls, timeout_s=5.0)
+    for _ in range(20):  # the same target at 20 Hz: the master is where it was
+        engine.send("target", [0.0, 0.0, 0.0])
+        time.sleep(0.05)
+    _wait(engine, "faulted", lambda f: f[0] == 0.0, timeout_s=5.0)
+    assert engine.poll_error() is None
+    assert any(f["kind"] == "stall" and f["gap_ms"] >= 100.0 for f in engine.faults)

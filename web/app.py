@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import queue
+import secrets
 import sys
 import threading
 import time
@@ -123,17 +124,23 @@ class TeleopApp:
     """
 
     def __init__(self, config: Config, engine: EngineConfig | None = None) -> None:
+        # Off loopback a client must show the token (printed on start) before it may take
+        # control; on loopback the first client controls.
+        self.token: str | None = None
         if config.web.host not in LOOPBACK:
+            self.token = secrets.token_urlsafe(9)
             warnings.warn(
                 f"serving on {config.web.host}: anyone who can reach port {config.web.port} "
-                "can drive the robot",
+                "can watch; control needs the token printed at start",
                 stacklevel=2,
             )
+        self._token_fields: dict[int, Any] = {}
         self.config = config
         self.intent = Intent()
         self._stop = threading.Event()
         self.graphics_hz = 0.0
         self.drag_events = 0
+        self.refused_gui = 0  # GUI commands from clients without control
         self.notice = ""  # the last message for the status line (a file played, an error)
         self.cloud_version = 0  # the scan version the page shows
         self.cloud_pushes = 0
@@ -360,7 +367,9 @@ class TeleopApp:
             aspect=1.6,
         )
         put = self.intent.commands.put
-        self.robot_dropdown.on_update(lambda _: put(("robot", self.robot_dropdown.value)))
+        self.robot_dropdown.on_update(
+            self._guard(lambda _: put(("robot", self.robot_dropdown.value)))
+        )
 
         def on_material(_: object) -> None:
             put(
@@ -386,15 +395,17 @@ class TeleopApp:
                 )
             )
 
-        self.material_dropdown.on_update(on_material)
-        self.mu_slider.on_update(on_friction)
-        reset.on_click(lambda _: put(("reset", None)))
-        scan.on_click(lambda _: put(("scan", None)))
-        obstacle.on_click(lambda _: put(("add_obstacle", None)))
+        self.material_dropdown.on_update(self._guard(on_material))
+        self.mu_slider.on_update(self._guard(on_friction))
+        reset.on_click(self._guard(lambda _: put(("reset", None))))
+        scan.on_click(self._guard(lambda _: put(("scan", None))))
+        obstacle.on_click(self._guard(lambda _: put(("add_obstacle", None))))
         self.surface_dropdown.on_update(
-            lambda _: put(("set", {"scene.contact_surface": self.surface_dropdown.value}))
+            self._guard(
+                lambda _: put(("set", {"scene.contact_surface": self.surface_dropdown.value}))
+            )
         )
-        self.colour_dropdown.on_update(lambda _: put(("recolour", None)))
+        self.colour_dropdown.on_update(self._guard(lambda _: put(("recolour", None))))
 
         def on_assist(_: object) -> None:
             on = assist.value
@@ -409,36 +420,76 @@ class TeleopApp:
                 )
             )
 
-        assist.on_update(on_assist)
-        self.show_cloud.on_update(lambda _: put(("recolour", None)))
-        self.preset_dropdown.on_update(lambda _: put(("preset", self.preset_dropdown.value)))
+        assist.on_update(self._guard(on_assist))
+        self.show_cloud.on_update(self._guard(lambda _: put(("recolour", None))))
+        self.preset_dropdown.on_update(
+            self._guard(lambda _: put(("preset", self.preset_dropdown.value)))
+        )
 
         def setting(key: str, getter):
             return lambda _: put(("set", {key: getter()}))
 
-        fd.on_update(setting("teleop.controller.hybrid.desired_force_n", lambda: float(fd.value)))
-        law.on_update(setting("teleop.controller.hybrid.force_law", lambda: law.value))
+        fd.on_update(
+            self._guard(
+                setting("teleop.controller.hybrid.desired_force_n", lambda: float(fd.value))
+            )
+        )
+        law.on_update(self._guard(setting("teleop.controller.hybrid.force_law", lambda: law.value)))
 
         self.model_dropdown.on_update(
-            setting("haptics.contact_model", lambda: self.model_dropdown.value)
+            self._guard(setting("haptics.contact_model", lambda: self.model_dropdown.value))
         )
-        mu_sigma.on_update(setting("haptics.v_sigma_m_s", lambda: mu_sigma.value * 1e-3))
-        t0.on_update(setting("haptics.ramp_t0_s", lambda: t0.value * 1e-3))
-        lowpass.on_update(setting("haptics.lowpass", lambda: lowpass.value))
-        cutoff.on_update(setting("haptics.lowpass_cutoff_hz", lambda: float(cutoff.value)))
-        motion.on_update(setting("teleop.filter.kind", lambda: motion.value))
-        scale.on_update(setting("teleop.mapping.scale", lambda: float(scale.value)))
-        clutch.on_update(lambda _: put(("event", {"kind": "clutch", "engaged": clutch.value})))
+        mu_sigma.on_update(
+            self._guard(setting("haptics.v_sigma_m_s", lambda: mu_sigma.value * 1e-3))
+        )
+        t0.on_update(self._guard(setting("haptics.ramp_t0_s", lambda: t0.value * 1e-3)))
+        lowpass.on_update(self._guard(setting("haptics.lowpass", lambda: lowpass.value)))
+        cutoff.on_update(
+            self._guard(setting("haptics.lowpass_cutoff_hz", lambda: float(cutoff.value)))
+        )
+        motion.on_update(self._guard(setting("teleop.filter.kind", lambda: motion.value)))
+        scale.on_update(self._guard(setting("teleop.mapping.scale", lambda: float(scale.value))))
+        clutch.on_update(
+            self._guard(lambda _: put(("event", {"kind": "clutch", "engaged": clutch.value})))
+        )
 
         def take_control(event: viser.GuiEvent) -> None:
+            client = event.client
+            if client is None:
+                return
+            if self.token is not None:
+                field = self._token_fields.get(client.client_id)
+                if field is None or not secrets.compare_digest(field.value, self.token):
+                    self.refused_gui += 1
+                    self.notice = f"client {client.client_id}: wrong or missing token"
+                    return
             with self.intent.lock:
-                self.intent.controller = event.client.client_id if event.client else None
+                self.intent.controller = client.client_id
 
         take.on_click(take_control)
         record.on_update(
-            lambda _: put(("record", self.record_path.value if record.value else None))
+            self._guard(lambda _: put(("record", self.record_path.value if record.value else None)))
         )
-        play.on_click(lambda _: put(("play_file", self.play_path.value)))
+        play.on_click(self._guard(lambda _: put(("play_file", self.play_path.value))))
+
+    def _guard(self, handler: Callable[[Any], None]) -> Callable[[Any], None]:
+        """A GUI callback that runs only for the client holding control (watchers are refused,
+        told so in the status line)."""
+
+        def guarded(event: Any) -> None:
+            client = getattr(event, "client", None)
+            with self.intent.lock:
+                controller = self.intent.controller
+            if client is not None and client.client_id != controller:
+                self.refused_gui += 1
+                self.notice = (
+                    f"refused a command from client {client.client_id}: it does not hold "
+                    "control (press Take control)"
+                )
+                return
+            handler(event)
+
+        return guarded
 
     def play(self, script: Any) -> None:
         """Plays a scripted session's master path and events into the page (instead of drags)."""
@@ -454,11 +505,16 @@ class TeleopApp:
     def _on_connect(self, client: viser.ClientHandle) -> None:
         client.camera.position = tuple(self.anchor + np.array([0.9, -0.9, 0.5]))
         client.camera.look_at = tuple(self.anchor - np.array([0.0, 0.0, 0.1]))
+        if self.token is not None:
+            # Its own field: what one client types is not shown to the others.
+            self._token_fields[client.client_id] = client.gui.add_text("Token", "")
+            return
         with self.intent.lock:
             if self.intent.controller is None:
                 self.intent.controller = client.client_id  # the first client controls
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        self._token_fields.pop(client.client_id, None)
         with self.intent.lock:
             if self.intent.controller == client.client_id:
                 self.intent.controller = None  # the watchdog then holds the slave

@@ -637,6 +637,12 @@ def _serve(args: argparse.Namespace) -> int:
 
         app.play(Playable(script.name, script.master_path, script.events, script.duration_s))
     print(f"telehaptics serve: open http://{args.host}:{args.port} (Ctrl-C stops)", flush=True)
+    if app.token is not None:
+        print(
+            f"telehaptics serve: control token {app.token} (type it into the page's Token field, "
+            "then press Take control)",
+            flush=True,
+        )
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     try:

@@ -1,0 +1,282 @@
+"""Every input fuzzed: scripts, recordings, the engine's command channel, master targets, robot
+files. Each case must end in a clear error of the documented kind, or a counted rejection, and
+leave the session running."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from scene.config import RobotConfig
+from scene.errors import RobotFileError, UnknownRobotError
+from scene.robots import load_robot
+from teleop.config import Config
+from teleop.recording import Recorder, RecordingError, read_recording
+from teleop.scripted import ScriptError, load_script
+from teleop.session import Session
+
+ROOT = Path(__file__).resolve().parent.parent
+FUZZ = settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+
+# -- scripts ------------------------------------------------------------------------------------
+
+VALID_SCRIPT = (ROOT / "scenarios/tap_obstacle.toml").read_text()
+
+
+def _load_text(tmp_path: Path, text: str | bytes) -> object:
+    path = tmp_path / "fuzz.toml"
+    if isinstance(text, bytes):
+        path.write_bytes(text)
+    else:
+        path.write_text(text, encoding="utf-8", errors="surrogatepass")
+    return load_script(path)
+
+
+@FUZZ
+@given(text=st.text(max_size=400))
+def test_random_text_is_a_script_error(tmp_path: Path, text: str) -> None:
+    try:
+        _load_text(tmp_path, text)
+    except ScriptError as err:
+        assert "fuzz.toml" in str(err)  # the file is named
+
+
+@FUZZ
+@given(
+    line=st.integers(min_value=0, max_value=200),
+    replacement=st.sampled_from(
+        [
+            't_s = "soon"',
+            "points = [[0, 1]]",
+            'kind = "teleport"',
+            "duration_s = -1",
+            '"robot.name" = "r2d2"',
+            "center_mm = [1, 2]",
+            "size_mm = [nan, 1, 1]",
+            '"teleop.mapping.scale" = 0',
+            "[[event]]",
+            "blend = 3",
+            'material = "gold"',
+            "x = inf",
+            "",
+            "]]",
+            '"scene.block_material" = ["steel"]',
+        ]
+    ),
+)
+def test_a_mutated_script_is_a_script_error_or_a_script(
+    tmp_path: Path, line: int, replacement: str
+) -> None:
+    lines = VALID_SCRIPT.splitlines()
+    lines[line % len(lines)] = replacement
+    try:
+        script = _load_text(tmp_path, "\n".join(lines))
+    except ScriptError:
+        return
+    assert script.duration_s > 0  # parsed: a usable script
+
+
+# -- recordings ---------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def tiny_recording(tmp_path_factory: pytest.TempPathFactory) -> bytes:
+    path = tmp_path_factory.mktemp("rec") / "tiny.mcap"
+    with Session(Config()) as session:
+        recorder = Recorder(path, session.config, {"source": "fuzz"})
+        for _ in range(5):
+            recorder.write(session.step(session.dt_s))
+        recorder.close()
+    return path.read_bytes()
+
+
+def _read_bytes(tmp_path: Path, data: bytes) -> object:
+    path = tmp_path / "fuzz.mcap"
+    path.write_bytes(data)
+    return read_recording(path)
+
+
+def test_a_recording_truncated_at_every_offset_reads_or_fails_clearly(
+    tmp_path: Path, tiny_recording: bytes
+) -> None:
+    read = refused = 0
+    for k in range(len(tiny_recording)):
+        try:
+            rec = _read_bytes(tmp_path, tiny_recording[:k])
+        except RecordingError as err:
+            assert "fuzz.mcap" in str(err)
+            refused += 1
+            continue
+        read += 1
+        assert len(rec.ticks) <= 5
+    assert refused > 0 and read > 0  # short prefixes are refused, long ones keep their ticks
+
+
+@FUZZ
+@given(offset=st.integers(min_value=0), bit=st.integers(min_value=0, max_value=7))
+def test_a_flipped_bit_reads_or_fails_clearly(
+    tmp_path: Path, tiny_recording: bytes, offset: int, bit: int
+) -> None:
+    data = bytearray(tiny_recording)
+    data[offset % len(data)] ^= 1 << bit
+    with contextlib.suppress(RecordingError):
+        _read_bytes(tmp_path, bytes(data))
+
+
+@FUZZ
+@given(data=st.binary(max_size=2000))
+def test_random_bytes_are_not_a_recording(tmp_path: Path, data: bytes) -> None:
+    with pytest.raises(RecordingError):
+        _read_bytes(tmp_path, data)
+
+
+# -- the engine's command channel ------------------------------------------------------------------
+
+JSONISH = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=20),
+    lambda children: (
+        st.lists(children, max_size=5) | st.dictionaries(st.text(max_size=10), children, max_size=5)
+    ),
+    max_leaves=20,
+)
+KINDS = st.sampled_from(["target", "event", "robot", "set", "reset", "scan", "frobnicate", ""])
+PAYLOADS = (
+    JSONISH
+    | st.builds(lambda k: {"kind": k}, st.sampled_from(["clutch", "hold", "stall", "move", "x"]))
+    | st.builds(lambda v: {"m": v, "t": -1.0}, JSONISH)
+    | st.just([0.0] * 100_000)  # oversized
+    | st.just({"kind": "stall", "gap_s": float("nan")})
+    | st.just({"kind": "material", "object": "block", "material": "unobtainium"})
+    | st.just({"teleop.mapping.scale": -1.0})
+)
+
+
+@pytest.fixture(scope="module")
+def engine_loop(tmp_path_factory: pytest.TempPathFactory):
+    """The engine's loop object in this process: the same `command` the process runs."""
+    import multiprocessing as mp
+
+    from teleop.engine import SNAPSHOT_SIZE, EngineConfig, _EngineLoop, _Writer
+
+    ui_end, engine_end = mp.Pipe()
+    writer = _Writer(np.zeros(SNAPSHOT_SIZE))
+    loop = _EngineLoop(
+        engine_end,
+        writer,
+        Config(),
+        EngineConfig(realtime_priority=False, scan_worker=False),
+        str(tmp_path_factory.mktemp("scans")),
+    )
+    yield loop, ui_end
+    loop.session.close()
+
+
+@FUZZ
+@given(commands=st.lists(st.tuples(KINDS, PAYLOADS), min_size=1, max_size=6))
+def test_malformed_commands_are_refused_and_the_session_runs(engine_loop, commands) -> None:
+    loop, ui_end = engine_loop
+    for kind, payload in commands:
+        try:
+            new = loop.command(kind, payload)
+        except (ValueError, TypeError, KeyError, OSError) as err:
+            loop.refuse(kind, err)  # what the engine's loop does with them
+            continue
+        if new is not None:  # a valid rebuild (robot, set, reset): the loop would rebuild
+            assert new.robot.name in ("panda", "tx60l")
+    try:
+        loop.session.apply_events()
+    except ValueError as err:  # an event naming what is not there: refused, dropped
+        loop.refuse("event", err)
+    snap = loop.session.step(loop.session.dt_s)
+    assert np.all(np.isfinite(snap.q_rad)) and np.all(np.isfinite(snap.feedback_force_n))
+    while ui_end.poll():  # the refusals went to the UI
+        kind, payload = ui_end.recv()
+        assert kind in ("rejected", "scan", "scan_failed")
+        if kind == "rejected":
+            assert payload["error"]
+
+
+# -- master targets -----------------------------------------------------------------------------
+
+TARGETS = st.lists(
+    st.one_of(
+        st.tuples(*[st.floats(-0.05, 0.05)] * 3),
+        st.tuples(*[st.sampled_from([math.nan, math.inf, -math.inf, 1e6, -1e6, 0.0])] * 3),
+        st.just("not a point"),
+        st.just((1.0, 2.0)),
+    ),
+    min_size=1,
+    max_size=30,
+)
+
+
+class _Sequence:
+    """Each tick the next of a list of raw targets (anything), then the last one."""
+
+    def __init__(self, targets: list) -> None:
+        self.targets, self.k = targets, 0
+
+    def target_m(self, t_s: float) -> object:
+        target = self.targets[min(self.k, len(self.targets) - 1)]
+        self.k += 1
+        return target
+
+
+@pytest.fixture(scope="module")
+def panda_config() -> Config:
+    return Config()
+
+
+@FUZZ
+@given(targets=TARGETS)
+def test_wild_master_targets_are_rejected_or_bounded(panda_config: Config, targets) -> None:
+    def bad(t: object) -> bool:
+        try:
+            a = np.asarray(t, dtype=float)
+        except (TypeError, ValueError):
+            return True
+        return a.shape != (3,) or not np.all(np.isfinite(a))
+
+    with Session(panda_config, source=_Sequence(targets)) as session:
+        home = session.mapping.anchor_world_m
+        box = np.asarray(panda_config.teleop.mapping.slave_box_half_m)
+        for _ in range(len(targets) + 20):
+            snap = session.step(session.dt_s)
+            assert np.all(np.isfinite(snap.q_rad)) and np.all(np.isfinite(snap.tau_nm))
+            assert np.all(np.abs(snap.slave_target_world_m - home) <= box + 1e-9)
+        assert snap.rejected_targets == sum(bad(t) for t in targets[: len(targets)])
+
+
+# -- robot files --------------------------------------------------------------------------------
+
+
+@FUZZ
+@given(
+    text=st.one_of(
+        st.binary(max_size=300),
+        st.just(b"<robot name='r'/>"),
+        st.just(b"<robot name='r'><link name='a'/></robot>"),
+        st.just(b"<robot><joint name='j' type='revolute'><parent link='x'/></joint></robot>"),
+        st.just(b"<?xml version='1.0'?><robot name='r'><link name='tool_sphere'/></robot>"),
+    )
+)
+def test_malformed_robot_files_are_robot_file_errors(tmp_path: Path, text: bytes) -> None:
+    path = tmp_path / "fuzz.urdf"
+    path.write_bytes(text)
+    with pytest.raises(RobotFileError, match=r"fuzz\.urdf"):
+        load_robot(RobotConfig(name="panda", urdf_path=str(path)))
+
+
+def test_missing_robot_file_and_unknown_robot(tmp_path: Path) -> None:
+    with pytest.raises(RobotFileError, match=r"not found: .*nothing\.urdf"):
+        load_robot(RobotConfig(name="panda", urdf_path=str(tmp_path / "nothing.urdf")))
+    with pytest.raises(UnknownRobotError, match="r2d2"):
+        load_robot(RobotConfig(name="r2d2"))
