@@ -79,8 +79,12 @@ def _coerce(raw: Any, hint: Any, where: str) -> Any:
 
 def apply_overrides(config: Config, overrides: dict[str, Any], where: str = "settings") -> Config:
     """Returns `config` with dotted-path overrides applied ("haptics.ramp_t0_s" = 0.05)."""
+    if not isinstance(overrides, dict):
+        raise ValueError(f"{where}: expected a table of settings, got {type(overrides).__name__}")
     data = config_to_dict(config)
     for dotted, value in overrides.items():
+        if not isinstance(dotted, str):
+            raise ValueError(f"{where}: a setting's name must be text, got {dotted!r}")
         node = data
         parts = dotted.split(".")
         for part in parts[:-1]:

@@ -96,6 +96,8 @@ def event_to_dict(event: Event) -> dict[str, Any]:
 
 def event_from_dict(data: dict[str, Any]) -> Event:
     """Builds an event from its dict, naming an unknown kind or field."""
+    if not isinstance(data, dict):
+        raise ValueError(f"event: expected a dict with a 'kind', got {type(data).__name__}")
     kind = data.get("kind")
     cls = EVENT_KINDS.get(kind)  # type: ignore[arg-type]
     if cls is None:

@@ -248,11 +248,13 @@ def test_wild_master_targets_are_rejected_or_bounded(panda_config: Config, targe
     with Session(panda_config, source=_Sequence(targets)) as session:
         home = session.mapping.anchor_world_m
         box = np.asarray(panda_config.teleop.mapping.slave_box_half_m)
-        for _ in range(len(targets) + 20):
+        ticks = len(targets) + 20  # the last target repeats for the last 20 ticks
+        for _ in range(ticks):
             snap = session.step(session.dt_s)
             assert np.all(np.isfinite(snap.q_rad)) and np.all(np.isfinite(snap.tau_nm))
             assert np.all(np.abs(snap.slave_target_world_m - home) <= box + 1e-9)
-        assert snap.rejected_targets == sum(bad(t) for t in targets[: len(targets)])
+        fed = [targets[min(k, len(targets) - 1)] for k in range(ticks)]
+        assert snap.rejected_targets == sum(bad(t) for t in fed)
 
 
 # -- robot files --------------------------------------------------------------------------------
