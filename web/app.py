@@ -146,7 +146,9 @@ class TeleopApp:
         self.cloud_pushes = 0
         self._cloud_node: Any = None
         self._obstacles = 0
+        self._engine_config = engine
         self.engine = Engine(config, engine)
+        self.engine_restarts = 0
         # viser prints its banner on stdout; headless commands keep stdout for their JSON.
         with contextlib.redirect_stdout(sys.stderr):
             self.server = viser.ViserServer(host=config.web.host, port=config.web.port)
@@ -279,6 +281,8 @@ class TeleopApp:
         gui = self.server.gui
         cfg = self.config
         self.status = gui.add_markdown("starting...")
+        # Shown when the engine process has failed: starts a fresh one (same settings).
+        self.restart_button = gui.add_button("Restart engine", color="red", visible=False)
         with gui.add_folder("Robot and scene"):
             self.robot_dropdown = gui.add_dropdown(
                 "Robot", ROBOT_NAMES, initial_value=cfg.robot.name
@@ -471,6 +475,7 @@ class TeleopApp:
             self._guard(lambda _: put(("record", self.record_path.value if record.value else None)))
         )
         play.on_click(self._guard(lambda _: put(("play_file", self.play_path.value))))
+        self.restart_button.on_click(self._guard(lambda _: put(("restart", None))))
 
     def _guard(self, handler: Callable[[Any], None]) -> Callable[[Any], None]:
         """A GUI callback that runs only for the client holding control (watchers are refused,
@@ -533,7 +538,15 @@ class TeleopApp:
     def _forward(self, now: float, last_sent: float) -> float:
         """Commands and the drag target to the engine; returns when the target was last sent."""
         if self.engine.poll_error() is not None:
-            return last_sent  # the status line shows the engine's error; nothing to send to
+            # The status line shows the engine's error; only a restart is worth taking now.
+            while True:
+                try:
+                    kind, _ = self.intent.commands.get_nowait()
+                except queue.Empty:
+                    return last_sent
+                if kind == "restart":
+                    self._restart_engine()
+                    return last_sent
         while True:
             try:
                 kind, payload = self.intent.commands.get_nowait()
@@ -584,6 +597,17 @@ class TeleopApp:
             self.engine.send("target", {"m": master.tolist(), "t": event_time})
             return now
         return last_sent
+
+    def _restart_engine(self) -> None:
+        """A fresh engine process with the page's current settings (the failed one is reaped;
+        a recording it was writing stays readable up to its last flushed second)."""
+        self.engine.stop()
+        self.engine = Engine(self.config, self._engine_config)
+        self.engine_restarts += 1
+        self.cloud_version = 0
+        self.notice = f"engine restarted ({self.engine_restarts})"
+        with self.intent.lock:
+            self.intent.target_world_m = None
 
     def _next_obstacle(self) -> dict[str, Any]:
         """An obstacle event: a steel cube on the block, 7 cm beside the tool (along +y,
@@ -732,7 +756,7 @@ class TeleopApp:
         if self.notice:
             lines.append(self.notice)
         if error:
-            lines.append(f"**engine failed:** `{error.splitlines()[-1]}`")
+            lines.append(f"**engine failed:** `{error.splitlines()[-1]}` (press Restart engine)")
         return "  \n".join(lines)
 
     @staticmethod
@@ -824,6 +848,9 @@ class TeleopApp:
                 if now - last_status >= 0.25 and snap is not None:
                     last_status = now
                     self.status.content = self._status(snap)
+                    failed = self.engine.poll_error() is not None
+                    if self.restart_button.visible != failed:
+                        self.restart_button.visible = failed
             except Exception as err:  # keep the page alive; report in page and terminal
                 print(f"telehaptics serve: graphics loop error: {err!r}", flush=True)
                 self.status.content = f"**error:** `{err!r}`"

@@ -105,3 +105,12 @@ def grab_y_arrow(page: Any, app: Any) -> tuple[float, float]:
         box["height"],
     )
     return box["x"] + x, box["y"] + y
+
+
+def text_field(page: Any, label: str) -> Any:
+    """The text input after a viser GUI label (viser's text inputs have no accessible name, and
+    the label's `for` names the GUI element, not the input)."""
+    import re
+
+    row = page.locator("label", has_text=re.compile(f"^{re.escape(label)}$")).first
+    return row.locator("xpath=following::input[1]")

@@ -1,0 +1,114 @@
+"""Who may drive, and what a crash leaves: real Chromium pages against the real app.
+
+- Off loopback a page must type the token printed at start before Take control works; a page
+  without control cannot command (its clicks are refused).
+- An engine that dies shows in the page with a Restart engine button that brings a fresh one;
+  the recording it was writing stays readable.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+playwright_api = pytest.importorskip("playwright.sync_api", reason="pip install playwright")
+from web.browser import (  # noqa: E402
+    CHROMIUM,
+    free_port,
+    launch,
+    open_page,
+    text_field,
+    wait_until,
+)
+
+if not Path(CHROMIUM).exists():
+    if os.environ.get("CI"):
+        raise RuntimeError("Debian's chromium is missing in CI (apt-get install chromium)")
+    pytest.skip(
+        "Debian's chromium is not installed (apt-get install chromium)", allow_module_level=True
+    )
+
+
+def _app(host: str):
+    import warnings
+
+    from teleop.config import Config, WebConfig
+    from teleop.engine import EngineConfig
+    from web.app import TeleopApp
+
+    config = replace(Config(), web=WebConfig(host, free_port()))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the off-loopback warning is tested in test_app
+        return TeleopApp(config, EngineConfig(realtime_priority=False, scan_worker=False))
+
+
+def test_control_needs_the_token_and_watchers_cannot_command(tmp_path: Path) -> None:
+    app = _app("0.0.0.0")
+    try:
+        assert app.token
+        with playwright_api.sync_playwright() as pw:
+            ctx_a = launch(pw, tmp_path / "a")
+            a = open_page(ctx_a, app)
+            assert app.intent.controller is None  # nobody controls until the token is shown
+            take = a.get_by_role("button", name="Take control")
+            text_field(a, "Token").fill("not the token")
+            take.click()
+            wait_until(lambda: app.refused_gui >= 1, 10, "the wrong token to be refused")
+            assert app.intent.controller is None
+            text_field(a, "Token").fill(app.token)
+            a.wait_for_timeout(500)  # the typed value reaches the server
+            take.click()
+            wait_until(lambda: app.intent.controller is not None, 10, "control with the token")
+            controller = app.intent.controller
+            # A second page watches: its Reset is refused; the session is not rebuilt.
+            ctx_b = launch(pw, tmp_path / "b")
+            b = open_page(ctx_b, app)
+            refused = app.refused_gui
+            rebuilds = app.engine.snapshot().copy()
+            reset = b.get_by_role("button", name="Reset")
+            reset.scroll_into_view_if_needed()
+            reset.click()
+            wait_until(lambda: app.refused_gui > refused, 10, "the watcher's Reset refused")
+            assert app.intent.controller == controller
+            from teleop.engine import field
+
+            a.wait_for_timeout(500)
+            assert field(app.engine.snapshot(), "rebuilds")[0] == field(rebuilds, "rebuilds")[0]
+            assert "does not hold control" in app.notice
+            ctx_b.close()
+            ctx_a.close()
+    finally:
+        app.stop()
+
+
+def test_an_engine_crash_shows_a_restart_button(tmp_path: Path) -> None:
+    from teleop.engine import field
+    from teleop.recording import read_recording
+
+    app = _app("127.0.0.1")
+    try:
+        with playwright_api.sync_playwright() as pw:
+            ctx = launch(pw, tmp_path / "profile")
+            page = open_page(ctx, app)
+            path = tmp_path / "crash.mcap"
+            app.engine.send("record", str(path))
+            wait_until(lambda: field(app.engine.snapshot(), "recording")[0] == 1.0, 30, "recording")
+            page.wait_for_timeout(1500)  # a second flushed to the file
+            os.kill(app.engine.process.pid, signal.SIGKILL)
+            wait_until(lambda: "engine failed" in page.inner_text("body"), 15, "the failure shown")
+            restart = page.get_by_role("button", name="Restart engine")
+            restart.click()
+            wait_until(lambda: app.engine_restarts == 1, 60, "the restart")
+            wait_until(lambda: app.engine.alive() and app.engine.poll_error() is None, 30, "alive")
+            step = field(app.engine.snapshot(), "step")[0]
+            wait_until(lambda: field(app.engine.snapshot(), "step")[0] > step + 100, 10, "ticking")
+            wait_until(lambda: "engine failed" not in page.inner_text("body"), 15, "cleared")
+            ctx.close()
+        recording = read_recording(path)  # what the killed engine wrote stays readable
+        assert len(recording.ticks) > 100
+    finally:
+        app.stop()
