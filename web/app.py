@@ -141,6 +141,7 @@ class TeleopApp:
         self.graphics_hz = 0.0
         self.drag_events = 0
         self.refused_gui = 0  # GUI commands from clients without control
+        self.loop_errors = 0  # exceptions the graphics loop caught (and showed)
         self.notice = ""  # the last message for the status line (a file played, an error)
         self.cloud_version = 0  # the scan version the page shows
         self.cloud_pushes = 0
@@ -852,6 +853,7 @@ class TeleopApp:
                     if self.restart_button.visible != failed:
                         self.restart_button.visible = failed
             except Exception as err:  # keep the page alive; report in page and terminal
+                self.loop_errors += 1
                 print(f"telehaptics serve: graphics loop error: {err!r}", flush=True)
                 self.status.content = f"**error:** `{err!r}`"
             frames += 1

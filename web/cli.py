@@ -233,6 +233,23 @@ def _parser() -> argparse.ArgumentParser:
     _add_seed002_options(dataset)
     _add_json(dataset)
 
+    soak = sub.add_parser(
+        "soak",
+        help="run the engine, the UI and a scripted master for N minutes; report leaks and faults",
+        description=(
+            "Starts the browser stack (engine process, viser server and graphics loop, scan "
+            "worker) with a scripted master (the standard press-and-slide, looped, material "
+            "changes every 30 s) and samples each process's RSS and open files every minute "
+            "(a line per minute on stderr). Target: RSS growth under 5 MB after the warm-up, no "
+            "file-descriptor growth, no unhandled exception; exit status 1 when missed."
+        ),
+    )
+    soak.add_argument("--minutes", type=float, default=10.0, help="how long (default 10)")
+    soak.add_argument(
+        "--robot", default="panda", help=f"slave robot: {', '.join(ROBOT_NAMES)} (default panda)"
+    )
+    _add_json(soak)
+
     serve = sub.add_parser(
         "serve",
         help="the browser teleop session (viser page; the haptic engine in its own process)",
@@ -709,6 +726,11 @@ def _main(args: argparse.Namespace, out: Any) -> int:
             result, table = _bench(args), bench_table
         elif args.command == "experiment":
             result, table = _experiment(args), _experiment_table
+        elif args.command == "soak":
+            from web.soak import run_soak, soak_table
+
+            robot_spec(args.robot)
+            result, table = run_soak(args.minutes, args.robot), soak_table
         elif args.command == "dataset":
             result, table = _dataset(args), _dataset_table
         elif args.command == "run":
@@ -728,7 +750,7 @@ def _main(args: argparse.Namespace, out: Any) -> int:
                 raise ValueError(f"replay: --tolerance must be >= 0, got {args.tolerance}")
             result, table = replay_file(args.file, args.tolerance), _replay_table
         print(json.dumps(result) if args.json else table(result), file=out)
-        if args.command == "replay" and not result["ok"]:
+        if args.command in ("replay", "soak") and not result["ok"]:
             return 1
     except _EXPECTED_ERRORS as err:
         if args.json:
