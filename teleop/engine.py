@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import multiprocessing as mp
 import tempfile
+import threading
 import time
 import traceback
 from collections import deque
@@ -643,9 +644,17 @@ class Engine:
         self.scan: dict[str, Any] | None = None  # the latest scan the engine published
         self.scan_failures: deque[dict[str, Any]] = deque(maxlen=100)
         self.faults: deque[dict[str, Any]] = deque(maxlen=100)  # stalls the engine reported
+        # The UI's graphics loop and the caller's thread both talk to the engine: a pipe read
+        # (or write) interleaved with another corrupts the stream (the soak caught one).
+        self._recv_lock = threading.RLock()
+        self._send_lock = threading.Lock()
         self._wait_for("ready", start_timeout_s)
 
     def _wait_for(self, kind: str, timeout_s: float) -> dict[str, Any]:
+        with self._recv_lock:
+            return self._wait_for_locked(kind, timeout_s)
+
+    def _wait_for_locked(self, kind: str, timeout_s: float) -> dict[str, Any]:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self._conn.poll(0.05):
@@ -679,7 +688,8 @@ class Engine:
             EngineError: the engine is gone; the message holds its own error when it sent one.
         """
         try:
-            self._conn.send((kind, payload))
+            with self._send_lock:
+                self._conn.send((kind, payload))
         except (BrokenPipeError, OSError) as err:
             raise EngineError(self.poll_error() or f"engine gone ({err})") from err
 
@@ -694,6 +704,10 @@ class Engine:
 
     def poll_error(self) -> str | None:
         """The engine's error, if it reported one or died; None while it is healthy."""
+        with self._recv_lock:
+            return self._poll_error_locked()
+
+    def _poll_error_locked(self) -> str | None:
         while self.error is None and self._conn.poll():
             try:
                 kind, payload = self._conn.recv()
@@ -724,7 +738,7 @@ class Engine:
     def stop(self, timeout_s: float = 5.0) -> None:
         """Stops the engine, its scan worker, and frees the shared memory (idempotent)."""
         if self.process.is_alive():
-            with contextlib.suppress(OSError, BrokenPipeError):
+            with contextlib.suppress(OSError, BrokenPipeError), self._send_lock:
                 self._conn.send(("stop", None))
             self.process.join(timeout_s)
             if self.process.is_alive():

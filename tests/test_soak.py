@@ -1,0 +1,31 @@
+"""`telehaptics soak --minutes 1`: the whole stack for a minute, as CI runs it."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+
+
+def test_a_one_minute_soak_leaks_nothing_and_raises_nothing() -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "web.cli", "soak", "--minutes", "1", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    r = json.loads(proc.stdout)  # exactly one JSON object on stdout
+    for key in ("minutes", "rss_growth_mb", "fd_growth", "faults", "stalls",
+                "unhandled_exceptions", "ticks"):  # fmt: skip
+        assert key in r, key
+    assert set(r["ticks"]) >= {"rate_hz", "late_share", "dropped"}
+    assert r["minutes"] >= 0.99
+    assert r["unhandled_exceptions"] == 0, r["errors"]
+    assert r["rss_growth_mb"] < 5.0, r["rss_growth_mb_by_process"]
+    assert r["fd_growth"] <= 0
+    assert r["ticks"]["rate_hz"] > 500.0  # the engine kept ticking (this VM drops ~10 %)
+    # Every stall the engine saw became a fault (its counter is published every 50 ticks).
+    assert abs(r["faults"] - r["stalls"]) <= 2
+    assert re.search(r"soak +1\.\d\d min: ui \d+ MB", proc.stderr)  # the line a minute
+    assert proc.returncode == 0, proc.stderr[-2000:]
