@@ -16,6 +16,7 @@ drops and keeps rolling period statistics, published with every snapshot.
 from __future__ import annotations
 
 import contextlib
+import logging
 import multiprocessing as mp
 import tempfile
 import threading
@@ -126,6 +127,7 @@ for _name, _size in _FIELDS:
     LAYOUT[_name] = (_offset, _size)
     _offset += _size
 SNAPSHOT_SIZE = _offset
+_log = logging.getLogger("telehaptics.engine")
 
 
 @dataclass(frozen=True)
@@ -727,6 +729,12 @@ class Engine:
                 self.scan_failures.append(payload)
             elif kind == "fault":
                 self.faults.append(payload)
+                _log.warning(
+                    "engine fault: %s of %.0f ms at t = %.3f s; the slave holds",
+                    payload.get("kind"),
+                    payload.get("gap_ms", 0.0),
+                    payload.get("t_s", 0.0),
+                )
         if self.error is None and not self.process.is_alive():
             self.error = f"engine process exited (code {self.process.exitcode})"
         return self.error

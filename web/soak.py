@@ -2,10 +2,11 @@
 
 The engine process, this (UI) process with its viser server and graphics loop, and a scripted
 master (the standard press-and-slide path, looped, sent at 20 Hz as a browser would, with a
-material change every 30 s) run for the given time. Once a minute it samples each process's
-resident memory and open file descriptors from /proc and the engine's tick statistics, and
-prints a line on stderr. Memory and descriptors are compared with a baseline taken after a
-warm-up (imports, first allocations, the first scan), so the growth is the leak.
+material change every 30 s, each a rescan in the scan worker) run for the given time. Once a
+minute it samples each process's resident memory and open file descriptors from /proc and the
+engine's tick statistics, and prints a line on stderr. Memory and descriptors are compared with
+a baseline taken after a warm-up (imports, first allocations, a scan of each material), so the
+growth is the leak.
 """
 
 from __future__ import annotations
@@ -53,7 +54,8 @@ def run_soak(
         minutes: how long (fractions allowed).
         robot: the slave.
         line: called with each minute's line (default: stderr).
-        warmup_s: when the baseline is taken (default: 10 % of the run, 10-60 s).
+        warmup_s: when the baseline is taken (default: 10 % of the run, 15-60 s; the four
+            materials, a rescan each, are cycled through before it).
 
     Returns:
         {"minutes", "rss_growth_mb", "rss_growth_mb_by_process", "fd_growth", "faults",
@@ -71,7 +73,7 @@ def run_soak(
         raise ValueError(f"soak: --minutes must be > 0, got {minutes}")
     line = line or (lambda text: print(text, file=sys.stderr, flush=True))
     total_s = 60.0 * minutes
-    warmup = warmup_s if warmup_s is not None else min(60.0, max(10.0, 0.1 * total_s))
+    warmup = warmup_s if warmup_s is not None else min(60.0, max(15.0, 0.1 * total_s))
     warmup = min(warmup, 0.5 * total_s)
     thread_errors: list[str] = []
     previous_hook = threading.excepthook
@@ -85,8 +87,13 @@ def run_soak(
     app = TeleopApp(config, EngineConfig())
     try:
         path = press_slide_path(config.teleop.script, config.scene.clearance_m, loop=True)
+        # Every path once before the baseline: each material (a rescan each) in the warm-up,
+        # then a change every 30 s.
+        n = len(MATERIAL_CYCLE)
         events = tuple(
-            (30.0 * (k + 1), _material_event(MATERIAL_CYCLE[(k + 1) % len(MATERIAL_CYCLE)]))
+            (1.0 + 2.5 * k, _material_event(MATERIAL_CYCLE[(k + 1) % n])) for k in range(n)
+        ) + tuple(
+            (30.0 * (k + 1), _material_event(MATERIAL_CYCLE[(k + 1) % n]))
             for k in range(int(total_s // 30))
         )
         app.play(Playable("soak", path, events, total_s + 60.0))
