@@ -237,16 +237,23 @@ def _parser() -> argparse.ArgumentParser:
         "soak",
         help="run the engine, the UI and a scripted master for N minutes; report leaks and faults",
         description=(
-            "Starts the browser stack (engine process, viser server and graphics loop, scan "
-            "worker) with a scripted master (the standard press-and-slide, looped, material "
-            "changes every 30 s) and samples each process's RSS and open files every minute "
-            "(a line per minute on stderr). Target: RSS growth under 5 MB after the warm-up, no "
-            "file-descriptor growth, no unhandled exception; exit status 1 when missed."
+            "Starts the browser stack (engine process, viser server and graphics loop; the scan "
+            "worker with --scan-worker) with a scripted master (the standard press-and-slide, "
+            "looped, material changes every 30 s) and samples each process's RSS and open files "
+            "every minute (a line per minute on stderr). Target: RSS growth under 5 MB after "
+            "the warm-up, no file-descriptor growth, no unhandled exception; exit status 1 "
+            "when missed."
         ),
     )
     soak.add_argument("--minutes", type=float, default=10.0, help="how long (default 10)")
     soak.add_argument(
         "--robot", default="panda", help=f"slave robot: {', '.join(ROBOT_NAMES)} (default panda)"
+    )
+    soak.add_argument(
+        "--scan-worker",
+        action="store_true",
+        help="also run the scan worker (each material change is a rescan; its RSS is reported "
+        "too and wanders a few MB from scan to scan)",
     )
     _add_json(soak)
 
@@ -730,7 +737,8 @@ def _main(args: argparse.Namespace, out: Any) -> int:
             from web.soak import run_soak, soak_table
 
             robot_spec(args.robot)
-            result, table = run_soak(args.minutes, args.robot), soak_table
+            result = run_soak(args.minutes, args.robot, scan_worker=args.scan_worker)
+            table = soak_table
         elif args.command == "dataset":
             result, table = _dataset(args), _dataset_table
         elif args.command == "run":

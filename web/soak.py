@@ -47,6 +47,7 @@ def run_soak(
     robot: str = "panda",
     line: Callable[[str], None] | None = None,
     warmup_s: float | None = None,
+    scan_worker: bool = False,
 ) -> dict[str, Any]:
     """Runs the stack for `minutes` and reports growth, faults and tick statistics.
 
@@ -56,6 +57,9 @@ def run_soak(
         line: called with each minute's line (default: stderr).
         warmup_s: when the baseline is taken (default: 10 % of the run, 15-60 s; the four
             materials, a rescan each, are cycled through before it).
+        scan_worker: also run the scan worker (each material change is then a rescan). Off by
+            default: the soak is of the real-time stack; the worker's RSS wanders a few MB
+            from scan to scan (large transient arrays), which is noise, not growth.
 
     Returns:
         {"minutes", "rss_growth_mb", "rss_growth_mb_by_process", "fd_growth", "faults",
@@ -84,7 +88,7 @@ def run_soak(
 
     threading.excepthook = hook
     config = Config(robot=RobotConfig(name=robot), web=WebConfig("127.0.0.1", free_port()))
-    app = TeleopApp(config, EngineConfig())
+    app = TeleopApp(config, EngineConfig(scan_worker=scan_worker))
     try:
         path = press_slide_path(config.teleop.script, config.scene.clearance_m, loop=True)
         # Every path once before the baseline: each material (a rescan each) in the warm-up,
