@@ -238,3 +238,16 @@ def test_friction_event_changes_one_objects_coefficient(panda) -> None:
         with pytest.raises(ValueError, match="mu must be >= 0"):
             session.apply_events()
         session.step(session.dt_s)  # the bad event was dropped; the session goes on
+
+
+def test_a_long_stream_keeps_only_recent_samples() -> None:
+    """20 samples a second for an hour: the stream holds a bounded window, and still
+    interpolates the recent segment exactly."""
+    from teleop.master.sources import SampleStream
+
+    stream = SampleStream(delay_s=0.05)
+    for k in range(72_000):
+        assert stream.push(0.05 * k, [0.001 * k, 0.0, 0.0])
+    assert len(stream._times) <= 300
+    t = 0.05 * 71_990 + 0.025 + 0.05  # halfway between two recent samples, after the delay
+    np.testing.assert_allclose(stream.target_m(t), [0.001 * 71_990 + 0.0005, 0.0, 0.0])

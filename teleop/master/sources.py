@@ -127,6 +127,9 @@ def press_slide_path(script: ScriptConfig, descent_m: float, loop: bool = False)
     )
 
 
+_STREAM_KEEP = 256  # samples a stream holds before it drops the old ones
+
+
 class SampleStream:
     """Timestamped operator samples (a browser drag: <= 20 Hz) upsampled to the 1 kHz loop.
 
@@ -167,6 +170,14 @@ class SampleStream:
             return False
         self._times.append(float(t_s))
         self._points.append(point)
+        if len(self._times) > _STREAM_KEEP:
+            # Only the samples around now - delay_s are ever read: drop those more than a
+            # second older (a browser session pushes 20 a second for hours; the soak found
+            # the engine growing by them).
+            cut = bisect.bisect_left(self._times, t_s - self.delay_s - 1.0) - 1
+            if cut > 0:
+                del self._times[:cut]
+                del self._points[:cut]
         return True
 
     def target_m(self, t_s: float) -> np.ndarray:
