@@ -69,9 +69,9 @@ def test_control_needs_the_token_and_watchers_cannot_command(tmp_path: Path) -> 
             b = open_page(ctx_b, app)
             refused = app.refused_gui
             rebuilds = app.engine.snapshot().copy()
-            reset = b.get_by_role("button", name="Reset")
-            reset.scroll_into_view_if_needed()
-            reset.click()
+            # The status lines above it change height four times a second, so the button never
+            # holds still for Playwright's click; the DOM click reaches the same handler.
+            b.get_by_role("button", name="Reset").dispatch_event("click")
             wait_until(lambda: app.refused_gui > refused, 10, "the watcher's Reset refused")
             assert app.intent.controller == controller
             from teleop.engine import field
