@@ -26,8 +26,6 @@ from scene.robots import TOOL_RADIUS_M
 from teleop.experiments.seed002_sim import (
     MATERIALS,
     PATHS,
-    REFERENCE_COLUMNS,
-    SIGNAL_COLUMNS,
     RunSpec,
     WallSetup,
     hertz_gain,
@@ -35,6 +33,7 @@ from teleop.experiments.seed002_sim import (
     simulate_run,
     wall_setup,
 )
+from teleop.seed002_columns import REFERENCE_COLUMNS, SIGNAL_COLUMNS
 
 DATASET_VERSION = 1
 DATASET_FILE = "seed002.parquet"

@@ -44,6 +44,7 @@ from scene.robots import RobotModel, load_robot, tool_pose
 from teleop.config import ControllerConfig
 from teleop.control import ImpedanceGains, cartesian_impedance
 from teleop.master.sources import WaypointPath
+from teleop.seed002_columns import REFERENCE_COLUMNS, SIGNAL_COLUMNS
 
 Q0_RAD = (-0.906, 0.956, 2.16, -2.33, 2.63, 3.07, 2.9)  # 002 section 2
 MATERIALS: tuple[str, ...] = ("steel", "aluminium", "copper", "ice", "brass", "teflon")
@@ -269,31 +270,6 @@ def wall_setup(controller: ControllerConfig | None = None) -> WallSetup:
     wall_y = float(start[1] + robot.tool_radius_m)
     return WallSetup(robot, gains, q0, start, T0.rotation.copy(), wall_y)
 
-
-# Recorded columns in order; each name carries its unit (see seed002_dataset.COLUMN_DOCS).
-_XYZ = ("x", "y", "z")
-_J7 = tuple(str(i) for i in range(1, 8))
-SIGNAL_COLUMNS: tuple[str, ...] = (
-    *(f"ee_pos_{a}_m" for a in _XYZ),
-    *(f"ee_vel_{a}_m_s" for a in _XYZ),
-    *(f"ee_acc_{a}_m_s2" for a in _XYZ),
-    *(f"ee_quat_{a}" for a in ("x", "y", "z", "w")),
-    *(f"ee_angvel_{a}_rad_s" for a in _XYZ),
-    *(f"ee_angacc_{a}_rad_s2" for a in _XYZ),
-    *(f"tau_measured_{j}_nm" for j in _J7),
-    *(f"f_est_{a}_n" for a in _XYZ),
-    *(f"u_wrench_{a}" for a in ("fx_n", "fy_n", "fz_n", "mx_nm", "my_nm", "mz_nm")),
-    *(f"tau_cmd_{j}_nm" for j in _J7),
-    *(f"q_{j}_rad" for j in _J7),
-    *(f"tau_ext_{j}_nm" for j in _J7),
-    "friction_force_n",
-    "normal_force_n",
-    "spring_force_n",
-    "penetration_m",
-    "penetration_vel_m_s",
-    "slip_speed_m_s",
-)
-REFERENCE_COLUMNS: tuple[str, ...] = ("t_s", *(f"ref_pos_{a}_m" for a in _XYZ))
 
 TAU_NOISE_NM = 0.05
 Q_NOISE_RAD = 1e-5
