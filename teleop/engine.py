@@ -351,6 +351,7 @@ class _EngineLoop:
 
     def _build(self, config: Config) -> None:
         self.config = config
+        self.stall_threshold_ns = round(config.teleop.safety.stall_threshold_s * 1e9)
         self.stream = SampleStream(config.teleop.master.stream_delay_s)
         # The first surface of a scan session is scanned here, before ticking; later rescans
         # go to the worker and are swapped in between ticks.
@@ -538,9 +539,7 @@ class _EngineLoop:
     def _tick(self, grid: DeadlineGrid, start: int, lateness: int, late_us: float) -> None:
         session = self.session
         t0 = time.perf_counter_ns()
-        gap_ns = stall_gap_ns(
-            self.previous_start_ns, start, round(self.config.teleop.safety.stall_threshold_s * 1e9)
-        )
+        gap_ns = stall_gap_ns(self.previous_start_ns, start, self.stall_threshold_ns)
         self.previous_start_ns = start
         if gap_ns:
             # A host pause: a fault. Simulated time still advances one step (the dropped slots

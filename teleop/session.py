@@ -47,7 +47,7 @@ from teleop.master.device import (
 from teleop.master.filters import motion_filter
 from teleop.master.mapping import FixedMapping, map_step, mapping_init
 from teleop.master.sources import MasterSource, press_slide_path
-from teleop.safety import cap_contact_depth, enforce_joint_limits
+from teleop.safety import cap_contact_depth, enforce_joint_limits, joint_limits
 
 if TYPE_CHECKING:
     from teleop.force_laws import ContactEstimator
@@ -175,6 +175,14 @@ class Session:
             )
         sensorless = config.haptics.sensorless
         self._safety = teleop.safety
+        r = self.robot
+        self._joint_limits = joint_limits(
+            r.q_lower_rad,
+            r.q_upper_rad,
+            r.v_max_rad_s,
+            r.tau_max_nm,
+            teleop.safety.joint_margin_rad,
+        )
         if teleop.controller.mode == "hybrid_force":
             hybrid = teleop.controller.hybrid
             check_hybrid(hybrid, self.dt_s)
@@ -422,17 +430,7 @@ class Session:
             )
         else:
             control = self._hybrid_control(dyn, target)
-        robot = self.robot
-        limited = enforce_joint_limits(
-            control.tau_nm,
-            q,
-            qd,
-            robot.q_lower_rad,
-            robot.q_upper_rad,
-            robot.v_max_rad_s,
-            robot.tau_max_nm,
-            self._safety,
-        )
+        limited = enforce_joint_limits(control.tau_nm, q, qd, self._joint_limits, self._safety)
         tau = limited.tau_nm
         hits[0] += limited.position_hits
         hits[1] += limited.velocity_hits

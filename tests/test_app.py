@@ -16,14 +16,12 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def test_a_script_played_into_the_page_presses_the_block() -> None:
-    from teleop.config import SafetyConfig
+    from tests._host import ignoring_host_pauses
 
     script = load_script(ROOT / "scenarios/press_block.toml")
-    config = replace(script.config, web=WebConfig("127.0.0.1", free_port()))
-    # A VM pause during the descent would be a fault holding the slave until the script's
-    # retreat passes the held pose: this test is of the page's playback, not of faults.
-    safety = SafetyConfig(stall_threshold_s=1.0)
-    config = replace(config, teleop=replace(config.teleop, safety=safety))
+    # A VM pause during the descent would hold the slave until the script's retreat passes the
+    # held pose (see tests/_host.py): this test is of the page's playback, not of faults.
+    config = ignoring_host_pauses(replace(script.config, web=WebConfig("127.0.0.1", free_port())))
     app = TeleopApp(config, EngineConfig(realtime_priority=False, scan_worker=False))
     try:
         app.play(script)

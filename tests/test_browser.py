@@ -26,16 +26,13 @@ ARTIFACTS = Path(__file__).resolve().parent.parent / "out" / "browser"
 def app():
     from dataclasses import replace
 
-    from teleop.config import Config, SafetyConfig, WebConfig
+    from teleop.config import Config, WebConfig
     from teleop.engine import EngineConfig
+    from tests._host import ignoring_host_pauses
     from web.app import TeleopApp
 
-    config = replace(Config(), web=WebConfig("127.0.0.1", free_port()))
-    # This VM pauses for 90-250 ms every few seconds: with the 20 ms default each pause is a
-    # fault that holds the slave until the master returns, and a drag never returns. These tests
-    # drive the page; the fault path has its own tests (test_safety, test_engine).
-    safety = SafetyConfig(stall_threshold_s=1.0)
-    config = replace(config, teleop=replace(config.teleop, safety=safety))
+    # A drag that a VM pause faulted would never return to the held pose (see tests/_host.py).
+    config = ignoring_host_pauses(replace(Config(), web=WebConfig("127.0.0.1", free_port())))
     application = TeleopApp(config, EngineConfig(realtime_priority=False))
     yield application
     application.stop()

@@ -46,20 +46,17 @@ def model(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_the_page_names_the_steel_block(model: Path, tmp_path: Path) -> None:
-    from teleop.config import RecognitionConfig, SafetyConfig, WebConfig
+    from teleop.config import RecognitionConfig, WebConfig
     from teleop.engine import EngineConfig, field
     from teleop.scripted import load_script
+    from tests._host import ignoring_host_pauses
     from web.app import TeleopApp
 
     script = load_script(ROOT / "scenarios/slide_steel.toml")
-    # The VM's own 20-250 ms pauses would be faults that hold the slave while the script slides
-    # on (test_browser says more): this test is of the recognition, so they are not faults here.
-    teleop = replace(
-        script.config.teleop,
-        recognition=RecognitionConfig(str(model)),
-        safety=SafetyConfig(stall_threshold_s=1.0),
-    )
+    teleop = replace(script.config.teleop, recognition=RecognitionConfig(str(model)))
     config = replace(script.config, web=WebConfig("127.0.0.1", free_port()), teleop=teleop)
+    # A VM pause would hold the slave while the script slides on (see tests/_host.py).
+    config = ignoring_host_pauses(config)
     app = TeleopApp(config, EngineConfig(realtime_priority=False, scan_worker=False))
     try:
         with playwright_api.sync_playwright() as pw:

@@ -206,17 +206,11 @@ def test_a_scan_that_sees_nothing_is_reported_and_the_engine_goes_on() -> None:
 def test_the_normal_force_assist_holds_the_force_in_the_engine() -> None:
     """The page's assist switch, as the engine gets it: a "set" that turns on the sensorless
     drives and the hybrid controller; the operator's target only slides along x."""
-    from dataclasses import replace
+    from tests._host import ignoring_host_pauses
 
-    from teleop.config import SafetyConfig
-
-    # The target steps 5 cm down at once: a VM pause during the descent would be a fault that
-    # holds the slave above the block until the master returns (it never does here). This test
-    # is of the assist; faults have their own test above.
-    config = Config()
-    config = replace(
-        config, teleop=replace(config.teleop, safety=SafetyConfig(stall_threshold_s=1.0))
-    )
+    # The target steps 5 cm down at once: a VM pause during the descent would hold the slave
+    # above the block for good (see tests/_host.py). This test is of the assist.
+    config = ignoring_host_pauses(Config())
     with Engine(config, EngineConfig(realtime_priority=False, scan_worker=False)) as engine:
         engine.send(
             "set",

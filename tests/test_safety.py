@@ -11,7 +11,7 @@ from teleop.config import Config, SafetyConfig
 from teleop.events import Stall
 from teleop.master.sources import ScriptConfig
 from teleop.runtime import DeadlineGrid, ManualClock, stall_gap_ns
-from teleop.safety import cap_contact_depth, enforce_joint_limits
+from teleop.safety import cap_contact_depth, enforce_joint_limits, joint_limits
 from teleop.session import FADE_S, LIMIT_NAMES, Session
 
 
@@ -105,19 +105,19 @@ def test_joint_limits_hand_values():
     )
     lower, upper = np.array([-1.0, -1.0, -1.0]), np.array([1.0, 1.0, 1.0])
     v_max, tau_max = np.array([2.0, 2.0, 2.0]), np.array([10.0, 10.0, 10.0])
+    limits = joint_limits(lower, upper, v_max, tau_max, cfg.joint_margin_rad)
     # joint 0 is 0.05 rad into its upper margin moving up at 1 rad/s: 200 * 0.05 + 5 * 1 = 15
     # N m back; joint 1 runs at 3 rad/s (limit 2): 10 * 1 = 10 N m of damping; joint 2 asks 12
     # N m (limit 10).
     q = np.array([0.95, 0.0, 0.0])
     qd = np.array([1.0, 3.0, 0.0])
-    r = enforce_joint_limits(np.array([0.0, 0.0, 12.0]), q, qd, lower, upper, v_max, tau_max, cfg)
+    r = enforce_joint_limits(np.array([0.0, 0.0, 12.0]), q, qd, limits, cfg)
     np.testing.assert_allclose(r.tau_nm, [-10.0, -10.0, 10.0])  # -15 clamped at -10
     assert (r.position_hits, r.velocity_hits, r.torque_hits) == (1, 1, 2)
     # Leaving the margin, only the spring acts (no damping that would hold it there).
-    r = enforce_joint_limits(np.zeros(3), q, -qd, lower, upper, v_max, tau_max, cfg)
+    r = enforce_joint_limits(np.zeros(3), q, -qd, limits, cfg)
     assert r.tau_nm[0] == pytest.approx(-10.0)
-    r = enforce_joint_limits(np.zeros(3), np.zeros(3), np.zeros(3), lower, upper, v_max,
-                             tau_max, cfg)  # fmt: skip
+    r = enforce_joint_limits(np.zeros(3), np.zeros(3), np.zeros(3), limits, cfg)
     assert (r.position_hits, r.velocity_hits, r.torque_hits) == (0, 0, 0)
 
 

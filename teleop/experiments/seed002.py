@@ -294,16 +294,17 @@ def run_seed002(
     rate = dataset.rate_hz
     window = max(2, round(0.2 * rate))  # 0.2 s windows every 50 ms
     hop = max(1, round(0.05 * rate))
-    evaluations = {}
+    evaluations, cut = {}, {}
     done = n_runs
     for name in feature_sets:
         wspec = WindowSpec(name, window, hop, rate)
-        evaluations[name] = evaluate(windows(dataset, wspec), wspec, params, seed=spec.seed)
+        cut[name] = windows(dataset, wspec)
+        evaluations[name] = evaluate(cut[name], wspec, params, seed=spec.seed)
         done += 1
         if progress is not None:
             progress(done, total)
     contact_spec = WindowSpec("contact", window, hop, rate)
-    contact = windows(dataset, contact_spec)
+    contact = cut["contact"] if "contact" in cut else windows(dataset, contact_spec)
     live = train(contact["X"], contact["material"], contact_spec, params)
     model_path = save_model(
         live, out_dir / MODEL_FILE, {"dataset": str(dataset_dir), "windows": len(contact["X"])}
@@ -406,11 +407,7 @@ def _plots(
         ax.set_ylabel("true")
         ax.set_title(f"{title}: accuracy {100 * s['accuracy']:.1f} %")
     fig.suptitle(f"seed002 confusion matrices ({main_set} features)")
-    fig.tight_layout()
-    path = out_dir / "seed002_confusion.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    paths.append(str(path))
+    paths.append(_save(fig, out_dir / "seed002_confusion.png"))
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
     for ax, key in zip(axes, ("random_split", "heldout_runs"), strict=True):
@@ -424,11 +421,7 @@ def _plots(
         ax.set_title(key.replace("_", " "))
         ax.legend(fontsize=8, loc="lower right")
     fig.suptitle(f"seed002 ROC, one class against the rest ({main_set} features)")
-    fig.tight_layout()
-    path = out_dir / "seed002_roc.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    paths.append(str(path))
+    paths.append(_save(fig, out_dir / "seed002_roc.png"))
 
     paths.append(_tracking_plot(out_dir, dataset))
     return paths
@@ -467,8 +460,14 @@ def _tracking_plot(out_dir: Path, dataset: Dataset) -> str:
         ax.set_ylabel("error (cm)")
         ax.legend(fontsize=8)
     fig.suptitle("seed002 impedance tracking (y: the 5 mm the wall stops)")
+    return _save(fig, out_dir / "seed002_tracking.png")
+
+
+def _save(fig: Any, path: Path) -> str:
+    """Lays out, writes and closes a figure; returns its path."""
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
-    path = out_dir / "seed002_tracking.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return str(path)
