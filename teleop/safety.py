@@ -80,7 +80,7 @@ def enforce_joint_limits(
     Within `joint_margin_rad` of a limit a spring-damper pushes the joint back (damping only
     while it still moves toward the limit); over its speed limit a joint is damped on the
     excess; the result is clamped to the effort limits. The usual tick meets no limit: one
-    vector test settles that (3 us; the full path costs 10-15 us).
+    vector test settles that (5 us; the full path ~15 us).
 
     Args:
         tau_nm, q_rad, qd_rad_s: (nq,) the command and the joint state.
