@@ -11,15 +11,23 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from haptics.dynamics import SlaveDynamics, slave_dynamics
+from haptics.estimation.sensorless import DriveSimulation
 from haptics.renderer import HapticRenderer, RendererParams, RenderInput, RenderOutput
-from haptics.sensorless import DriveSimulation
 from scene.config import CONTACT_SURFACES
 from scene.contact import ContactRecord
 from scene.materials import get_material
 from scene.robots import RobotModel, load_robot, tool_pose
 from scene.world import PhysicsWorld
 from teleop.config import Config
-from teleop.control import ControlOutput, ImpedanceGains, cartesian_impedance
+from teleop.control.hybrid import (
+    HybridState,
+    check_hybrid,
+    ik_step,
+    joint_position_control,
+    outer_step,
+)
+from teleop.control.impedance import ControlOutput, ImpedanceGains, cartesian_impedance
+from teleop.control.safety import cap_contact_depth, enforce_joint_limits, joint_limits
 from teleop.events import (
     AddObstacle,
     Clutch,
@@ -29,13 +37,6 @@ from teleop.events import (
     SetFriction,
     SetMaterial,
     Stall,
-)
-from teleop.force_control import (
-    HybridState,
-    check_hybrid,
-    ik_step,
-    joint_position_control,
-    outer_step,
 )
 from teleop.master.device import (
     DeviceState,
@@ -47,12 +48,11 @@ from teleop.master.device import (
 from teleop.master.filters import motion_filter
 from teleop.master.mapping import FixedMapping, map_step, mapping_init
 from teleop.master.sources import MasterSource, press_slide_path
-from teleop.safety import cap_contact_depth, enforce_joint_limits, joint_limits
 
 if TYPE_CHECKING:
-    from teleop.force_laws import ContactEstimator
-    from teleop.haptic_surface import HapticSurface
-    from teleop.recognition import SurfaceGuess, SurfaceRecognizer
+    from haptics.estimation.recognition import SurfaceGuess, SurfaceRecognizer
+    from scene.haptic_surface import HapticSurface
+    from teleop.control.force_laws import ContactEstimator
 
 FADE_S = 0.05  # a hold fades the feedback to zero within this time
 CONTROLLER_MODES = ("impedance", "hybrid_force")
@@ -200,8 +200,8 @@ class Session:
             self._period_ticks = round(hybrid.period_s / self.dt_s)
             self._ik_data = self.robot.model.createData()
             if hybrid.force_law != "impedance":
-                from haptics.stiffness_ekf import EkfConfig
-                from teleop.force_laws import ContactEstimator, MpcConfig
+                from haptics.estimation.stiffness_ekf import EkfConfig
+                from teleop.control.force_laws import ContactEstimator, MpcConfig
 
                 self.contact_estimator = ContactEstimator(
                     self.robot, MpcConfig(), EkfConfig(k_walk=0.01), hybrid.joint_bandwidth_hz
@@ -210,8 +210,8 @@ class Session:
         self.recognizer: SurfaceRecognizer | None = None
         if teleop.recognition.model_path:
             # Imported here: sessions without recognition never load catboost.
-            from teleop.recognition import SurfaceRecognizer
-            from teleop.surface_model import load_model
+            from haptics.estimation.recognition import SurfaceRecognizer
+            from haptics.estimation.surface_model import load_model
 
             self.recognizer = SurfaceRecognizer(
                 load_model(teleop.recognition.model_path), self.dt_s, teleop.recognition.period_s
@@ -246,7 +246,7 @@ class Session:
             if config.scene.contact_surface != "simulation":
                 # Imported here: open3d takes 0.6 s to import, and simulation sessions (the
                 # default, the bench) never need it.
-                from teleop.haptic_surface import HapticSurface
+                from scene.haptic_surface import HapticSurface
 
                 self.surface = HapticSurface(
                     self.world, config.scene, self.robot.tool_radius_m, rescan

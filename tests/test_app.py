@@ -7,8 +7,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from teleop.config import WebConfig
-from teleop.engine import EngineConfig, field
-from teleop.scripted import load_script
+from teleop.engine.loop import EngineConfig, field
+from teleop.record.scripted import load_script
 from web.app import TeleopApp
 from web.browser import free_port
 

@@ -27,7 +27,7 @@ def app():
     from dataclasses import replace
 
     from teleop.config import Config, WebConfig
-    from teleop.engine import EngineConfig
+    from teleop.engine.loop import EngineConfig
     from tests._host import ignoring_host_pauses
     from web.app import TeleopApp
 
@@ -104,7 +104,7 @@ def test_add_obstacle_rescans_and_the_page_shows_the_new_cloud(app, page) -> Non
 
 def test_the_assist_switch_turns_on_the_hybrid_controller(app, page) -> None:
     """The Normal-force assist checkbox rebuilds the engine's session with 001's controller."""
-    from teleop.engine import field
+    from teleop.engine.loop import field
 
     page.get_by_role("checkbox", name="Assist").click()
     wait_until(

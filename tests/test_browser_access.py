@@ -37,7 +37,7 @@ def _app(host: str):
     import warnings
 
     from teleop.config import Config, WebConfig
-    from teleop.engine import EngineConfig
+    from teleop.engine.loop import EngineConfig
     from web.app import TeleopApp
 
     config = replace(Config(), web=WebConfig(host, free_port()))
@@ -74,7 +74,7 @@ def test_control_needs_the_token_and_watchers_cannot_command(tmp_path: Path) -> 
             b.get_by_role("button", name="Reset").dispatch_event("click")
             wait_until(lambda: app.refused_gui > refused, 10, "the watcher's Reset refused")
             assert app.intent.controller == controller
-            from teleop.engine import field
+            from teleop.engine.loop import field
 
             a.wait_for_timeout(500)
             assert field(app.engine.snapshot(), "rebuilds")[0] == field(rebuilds, "rebuilds")[0]
@@ -86,8 +86,8 @@ def test_control_needs_the_token_and_watchers_cannot_command(tmp_path: Path) -> 
 
 
 def test_an_engine_crash_shows_a_restart_button(tmp_path: Path) -> None:
-    from teleop.engine import field
-    from teleop.recording import read_recording
+    from teleop.engine.loop import field
+    from teleop.record.recording import read_recording
 
     app = _app("127.0.0.1")
     try:

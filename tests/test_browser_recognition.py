@@ -27,10 +27,10 @@ ROOT = Path(__file__).resolve().parent.parent
 
 @pytest.fixture(scope="module")
 def model(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from haptics.estimation.surface_features import WindowSpec
+    from haptics.estimation.surface_model import TrainParams, save_model, train
     from teleop.experiments.seed002 import windows
     from teleop.experiments.seed002_dataset import DatasetSpec, read_dataset, write_dataset
-    from teleop.surface_features import WindowSpec
-    from teleop.surface_model import TrainParams, save_model, train
 
     out = tmp_path_factory.mktemp("recognition")
     spec = DatasetSpec(
@@ -47,8 +47,8 @@ def model(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_the_page_names_the_steel_block(model: Path, tmp_path: Path) -> None:
     from teleop.config import RecognitionConfig, WebConfig
-    from teleop.engine import EngineConfig, field
-    from teleop.scripted import load_script
+    from teleop.engine.loop import EngineConfig, field
+    from teleop.record.scripted import load_script
     from tests._host import ignoring_host_pauses
     from web.app import TeleopApp
 

@@ -11,7 +11,7 @@ from scene.config import SceneConfig
 from scene.robots import RobotModel, tool_pose
 from scene.world import PhysicsWorld
 from teleop.config import ControllerConfig
-from teleop.control import ImpedanceGains, cartesian_impedance
+from teleop.control.impedance import ImpedanceGains, cartesian_impedance
 
 GAINS = ImpedanceGains.from_config(ControllerConfig())
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from teleop.config import Config
-from teleop.engine import LAYOUT, Engine, EngineConfig, EngineError, field, read_snapshot
+from teleop.engine.loop import LAYOUT, Engine, EngineConfig, EngineError, field, read_snapshot
 
 
 def _wait(engine: Engine, name: str, predicate, timeout_s: float = 10.0) -> np.ndarray:
@@ -112,7 +112,7 @@ def test_a_bad_config_fails_at_start_with_the_engines_error() -> None:
 
 
 def test_the_engine_records_a_replayable_session(engine: Engine, tmp_path) -> None:
-    from teleop.recording import read_recording
+    from teleop.record.recording import read_recording
 
     path = tmp_path / "browser.mcap"
     engine.send("record", str(path))
@@ -128,7 +128,7 @@ def test_the_engine_records_a_replayable_session(engine: Engine, tmp_path) -> No
     assert len(recording.ticks) > 500 and not recording.truncated
     assert recording.header["provenance"]["source"] == "browser session"
     # A live session's recording re-runs bit for bit, like a scripted one.
-    from teleop.scripted import replay
+    from teleop.record.scripted import replay
 
     report = replay(recording, tolerance=0.0)
     assert report["ok"], (report["deviation"], recording.events[:20], recording.config.robot)

@@ -9,7 +9,7 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from haptics.sensorless import (
+from haptics.estimation.sensorless import (
     DriveParams,
     FrictionParams,
     joint_friction_nm,
@@ -18,7 +18,7 @@ from haptics.sensorless import (
 )
 from scene.robots import RobotModel
 from teleop.config import Config, HybridForceConfig
-from teleop.force_control import (
+from teleop.control.hybrid import (
     ImpedanceState,
     impedance_step,
     orientation_step,

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from scene.robots import RobotModel
+from teleop.control.force_laws import MpcConfig, MpcSolver, effective_stiffness
 from teleop.experiments.seed000 import paper_table3, run_crossing
-from teleop.force_laws import MpcConfig, MpcSolver, effective_stiffness
 
 
 def test_the_mpc_settles_on_the_desired_force_for_any_stiffness() -> None:
@@ -101,7 +101,7 @@ def test_seed000_continuous_small_has_the_documented_keys(tmp_path) -> None:
 def test_the_mpc_keeps_the_joint_torques_within_their_limits() -> None:
     # One joint carries 1 N m per newton pressed on top of 2 N m of gravity, limit 10 N m: no
     # plan may press harder than 8 N, so asked for 12 N the MPC settles on 8 N.
-    from teleop.force_laws import JointLimits
+    from teleop.control.force_laws import JointLimits
 
     one = np.ones(1)
     joints = JointLimits(

@@ -17,8 +17,8 @@ from scene.config import RobotConfig
 from scene.errors import RobotFileError, UnknownRobotError
 from scene.robots import load_robot
 from teleop.config import Config
-from teleop.recording import Recorder, RecordingError, read_recording
-from teleop.scripted import ScriptError, load_script
+from teleop.record.recording import Recorder, RecordingError, read_recording
+from teleop.record.scripted import ScriptError, load_script
 from teleop.session import Session
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -164,7 +164,7 @@ def engine_loop(tmp_path_factory: pytest.TempPathFactory):
     """The engine's loop object in this process: the same `command` the process runs."""
     import multiprocessing as mp
 
-    from teleop.engine import SNAPSHOT_SIZE, EngineConfig, _EngineLoop, _Writer
+    from teleop.engine.loop import SNAPSHOT_SIZE, EngineConfig, _EngineLoop, _Writer
 
     ui_end, engine_end = mp.Pipe()
     writer = _Writer(np.zeros(SNAPSHOT_SIZE))

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from teleop.recording import RecordingError, package_versions, read_recording
-from teleop.scripted import ScriptError, load_script, replay, run_script
+from teleop.record.recording import RecordingError, package_versions, read_recording
+from teleop.record.scripted import ScriptError, load_script, replay, run_script
 
 ROOT = Path(__file__).resolve().parent.parent
 GOLDEN = sorted((ROOT / "tests" / "golden").glob("*.mcap"))
@@ -166,8 +166,8 @@ def test_unknown_schema_version_is_refused(tmp_path: Path) -> None:
 _CHILD = """
 import sys
 from pathlib import Path
-from teleop.scripted import Script, drive, load_script
-from teleop.recording import Recorder
+from teleop.record.scripted import Script, drive, load_script
+from teleop.record.recording import Recorder
 from teleop.session import Session
 script = load_script(sys.argv[1])
 with Session(script.config, source=script.source()) as session:

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from teleop.config import Config, SafetyConfig
+from teleop.control.safety import cap_contact_depth, enforce_joint_limits, joint_limits
 from teleop.events import Stall
 from teleop.master.sources import ScriptConfig
 from teleop.runtime import DeadlineGrid, ManualClock, stall_gap_ns
-from teleop.safety import cap_contact_depth, enforce_joint_limits, joint_limits
 from teleop.session import FADE_S, LIMIT_NAMES, Session
 
 

@@ -11,7 +11,7 @@ from scene.robots import RobotModel
 from scene.world import PhysicsWorld, layout_for
 from teleop.config import Config
 from teleop.config_io import config_to_dict
-from teleop.scan_worker import _worker_main, load_reconstruction
+from teleop.engine.scan_worker import _worker_main, load_reconstruction
 
 
 def test_the_worker_scans_the_scene_each_request_describes(panda: RobotModel, tmp_path) -> None:

@@ -12,8 +12,23 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from haptics.estimation.recognition import SurfaceRecognizer
+from haptics.estimation.surface_features import WindowSpec
+from haptics.estimation.surface_model import (
+    SurfaceModelError,
+    TrainParams,
+    load_model,
+    save_model,
+    train,
+)
 from scene.materials import get_material
 from teleop.config import Config, RecognitionConfig
+from teleop.experiments.metrics import (
+    binary_auc,
+    confusion_matrix,
+    per_class_scores,
+    roc_curve,
+)
 from teleop.experiments.seed002 import evaluate, tracking_errors, windows
 from teleop.experiments.seed002_dataset import (
     COLUMN_DOCS,
@@ -30,16 +45,7 @@ from teleop.experiments.seed002_sim import (
     wall_contact,
     wall_setup,
 )
-from teleop.recognition import SurfaceRecognizer
 from teleop.session import Session
-from teleop.surface_features import WindowSpec
-from teleop.surface_metrics import (
-    binary_auc,
-    confusion_matrix,
-    per_class_scores,
-    roc_curve,
-)
-from teleop.surface_model import SurfaceModelError, TrainParams, load_model, save_model, train
 
 FAST = TrainParams(iterations=60, depth=4, border_count=32, threads=2)
 

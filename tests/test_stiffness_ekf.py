@@ -8,7 +8,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from haptics.stiffness_ekf import (
+from haptics.estimation.stiffness_ekf import (
     ContactGeometry,
     EkfConfig,
     ekf_init,

@@ -33,8 +33,8 @@ from scene.materials import MATERIAL_NAMES, get_material
 from scene.robots import ROBOT_NAMES, load_robot, tool_pose
 from scene.world import PRESETS, layout_for, preset_boxes
 from teleop.config import Config
-from teleop.engine import MODELS, Engine, EngineConfig
-from teleop.engine import field as snap_field
+from teleop.engine.loop import MODELS, Engine, EngineConfig
+from teleop.engine.loop import field as snap_field
 from teleop.master.filters import MOTION_FILTERS
 
 GRAPHICS_HZ = 40.0
@@ -91,8 +91,8 @@ def load_playable(path: str) -> Playable:
     Raises:
         ValueError: naming the file and what is wrong.
     """
-    from teleop.recording import read_recording
-    from teleop.scripted import RecordedSource, load_script
+    from teleop.record.recording import read_recording
+    from teleop.record.scripted import RecordedSource, load_script
 
     if path.endswith(".mcap"):
         rec = read_recording(path)
@@ -659,7 +659,7 @@ class TeleopApp:
                 self._cloud_node.remove()
                 self._cloud_node = None
             return
-        from teleop.scan_worker import load_cloud
+        from teleop.engine.scan_worker import load_cloud
 
         try:
             points, labels = load_cloud(scan["path"])

@@ -11,8 +11,8 @@ from typing import Any
 
 from scene.config import RobotConfig
 from teleop.config import Config, WebConfig
-from teleop.engine import EngineConfig
-from teleop.engine import field as snap_field
+from teleop.engine.loop import EngineConfig
+from teleop.engine.loop import field as snap_field
 from web.app import TeleopApp
 from web.browser import free_port, grab_y_arrow, launch, open_page
 

@@ -326,7 +326,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _bench(args: argparse.Namespace) -> dict[str, Any]:
-    from teleop.bench import run_bench
+    from teleop.bench.loop import run_bench
 
     robot_spec(args.robot)  # fail fast with the list of robots
     with _progress("paced 1 kHz", "tick") as progress:
@@ -624,8 +624,8 @@ def _replay_table(r: dict[str, Any]) -> str:
 
 def _with_recognition(config: Any, model_path: str) -> Any:
     """The config with live surface recognition on (the model checked first)."""
+    from haptics.estimation.surface_model import load_model
     from teleop.config import RecognitionConfig
-    from teleop.surface_model import load_model
 
     load_model(model_path)  # a missing or stale model fails here, before anything starts
     recognition = RecognitionConfig(model_path=str(Path(model_path).resolve()))
@@ -645,7 +645,7 @@ def _serve(args: argparse.Namespace) -> int:
     config = Config(robot=RobotConfig(name=args.robot), web=WebConfig(args.host, args.port))
     script = None
     if args.script:
-        from teleop.scripted import load_script
+        from teleop.record.scripted import load_script
 
         script = load_script(args.script)
         config = replace(script.config, web=WebConfig(args.host, args.port))
@@ -716,19 +716,19 @@ def _main(args: argparse.Namespace, out: Any) -> int:
             robot_spec(args.robot)
             result, table = run_ui_bench(args.robot, args.seconds, fifo=True), ui_table
         elif args.command == "bench" and args.scan:
-            from teleop.bench_scan import run_scan_bench, scan_table
+            from teleop.bench.scan import run_scan_bench, scan_table
 
             robot_spec(args.robot)
             with _progress("scan bench", "part") as progress:
                 result = run_scan_bench(args.robot, args.repeats, args.steps * 2, progress)
             table = scan_table
         elif args.command == "bench" and args.filters:
-            from teleop.bench_filters import filter_table, run_filter_bench
+            from teleop.bench.filters import filter_table, run_filter_bench
 
             robot_spec(args.robot)
             result, table = run_filter_bench(args.robot), filter_table
         elif args.command == "bench":
-            from teleop.bench import bench_table
+            from teleop.bench.loop import bench_table
 
             result, table = _bench(args), bench_table
         elif args.command == "experiment":
@@ -742,7 +742,7 @@ def _main(args: argparse.Namespace, out: Any) -> int:
         elif args.command == "dataset":
             result, table = _dataset(args), _dataset_table
         elif args.command == "run":
-            from teleop.scripted import load_script, run_script
+            from teleop.record.scripted import load_script, run_script
 
             script = load_script(args.script)
             if args.surface_model:
@@ -752,7 +752,7 @@ def _main(args: argparse.Namespace, out: Any) -> int:
             result = run_script(script, Path(args.record) if args.record else None)
             table = _run_table
         else:
-            from teleop.scripted import replay_file
+            from teleop.record.scripted import replay_file
 
             if not args.tolerance >= 0:
                 raise ValueError(f"replay: --tolerance must be >= 0, got {args.tolerance}")

@@ -68,7 +68,7 @@ def run_soak(
     """
     from scene.config import RobotConfig
     from teleop.config import Config, WebConfig
-    from teleop.engine import EngineConfig, field
+    from teleop.engine.loop import EngineConfig, field
     from teleop.master.sources import press_slide_path
     from web.app import Playable, TeleopApp
     from web.browser import free_port

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from haptics.stiffness_ekf import ContactGeometry, EkfConfig, ekf_init, ekf_step
+from haptics.estimation.stiffness_ekf import ContactGeometry, EkfConfig, ekf_init, ekf_step
 from scene.config import RobotConfig
 from scene.materials import get_material, linearised_hertz_stiffness_n_per_m
 from scene.robots import RobotModel, load_robot

@@ -28,6 +28,19 @@ from typing import Any
 
 import numpy as np
 
+from haptics.estimation.surface_features import (
+    FEATURE_SETS,
+    WindowSpec,
+    signal_matrix,
+    window_features,
+)
+from haptics.estimation.surface_model import TrainParams, save_model, train
+from teleop.experiments.metrics import (
+    confusion_matrix,
+    one_vs_rest_auc,
+    per_class_scores,
+    roc_curve,
+)
 from teleop.experiments.seed002_dataset import (
     Dataset,
     DatasetSpec,
@@ -35,14 +48,6 @@ from teleop.experiments.seed002_dataset import (
     write_dataset,
 )
 from teleop.experiments.seed002_sim import PERTURBATION_START_S
-from teleop.surface_features import FEATURE_SETS, WindowSpec, signal_matrix, window_features
-from teleop.surface_metrics import (
-    confusion_matrix,
-    one_vs_rest_auc,
-    per_class_scores,
-    roc_curve,
-)
-from teleop.surface_model import TrainParams, save_model, train
 
 PAPER = {
     "accuracy_random_split": 0.99,

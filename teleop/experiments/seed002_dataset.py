@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from haptics.estimation.surface_columns import REFERENCE_COLUMNS, SIGNAL_COLUMNS
 from scene.materials import get_material
 from scene.robots import TOOL_RADIUS_M
 from teleop.experiments.seed002_sim import (
@@ -33,7 +34,6 @@ from teleop.experiments.seed002_sim import (
     simulate_run,
     wall_setup,
 )
-from teleop.seed002_columns import REFERENCE_COLUMNS, SIGNAL_COLUMNS
 
 DATASET_VERSION = 1
 DATASET_FILE = "seed002.parquet"

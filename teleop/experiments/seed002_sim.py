@@ -38,13 +38,13 @@ import numpy as np
 import pinocchio as pin
 
 from haptics.dynamics import slave_dynamics
+from haptics.estimation.surface_columns import REFERENCE_COLUMNS, SIGNAL_COLUMNS
 from scene.config import RobotConfig
 from scene.materials import Material, get_material
 from scene.robots import RobotModel, load_robot, tool_pose
 from teleop.config import ControllerConfig
-from teleop.control import ImpedanceGains, cartesian_impedance
+from teleop.control.impedance import ImpedanceGains, cartesian_impedance
 from teleop.master.sources import WaypointPath
-from teleop.seed002_columns import REFERENCE_COLUMNS, SIGNAL_COLUMNS
 
 Q0_RAD = (-0.906, 0.956, 2.16, -2.33, 2.63, 3.07, 2.9)  # 002 section 2
 MATERIALS: tuple[str, ...] = ("steel", "aluminium", "copper", "ice", "brass", "teflon")

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from teleop.seed002_columns import SIGNAL_COLUMNS
+from haptics.estimation.surface_columns import SIGNAL_COLUMNS
 
 FEATURE_VERSION = 1
 STATISTICS: tuple[str, ...] = ("mean", "std", "min", "max")

@@ -29,7 +29,7 @@ from scipy import sparse
 
 if TYPE_CHECKING:
     from haptics.dynamics import SlaveDynamics
-    from haptics.stiffness_ekf import EkfConfig
+    from haptics.estimation.stiffness_ekf import EkfConfig
     from scene.contact import ContactRecord
     from scene.materials import Material
     from scene.robots import RobotModel
@@ -286,7 +286,7 @@ class ContactEstimator:
         dt_s: float,
     ) -> None:
         """One EKF step for the tick that just ended (its torque, the force sensed after it)."""
-        from haptics.stiffness_ekf import ContactGeometry, ekf_init, ekf_step
+        from haptics.estimation.stiffness_ekf import ContactGeometry, ekf_init, ekf_step
 
         if self.geometry is None:
             if sensed is None or not (sensed.in_contact and sensed.normal_force_n > 0.5):
@@ -337,7 +337,7 @@ class ContactEstimator:
             hertz_depth = (3.0 * desired_n / (4.0 * e_star * math.sqrt(r))) ** (2.0 / 3.0)
         impedance = float("nan")
         if self.geometry is not None and math.isfinite(k):
-            from haptics.stiffness_ekf import impedance_force_n
+            from haptics.estimation.stiffness_ekf import impedance_force_n
 
             rate = -float(self.geometry.normal @ dyn.v_world_tool[:3])  # the depth's rate
             impedance = impedance_force_n(lam_nn, k, self.ekf_config.delta, depth, rate)

@@ -50,7 +50,13 @@ from teleop.config import Config
 from teleop.config_io import apply_overrides
 from teleop.events import Event, event_from_dict
 from teleop.master.sources import JitterConfig, Jittered, MasterSource, WaypointPath
-from teleop.recording import Recorder, Recording, package_versions, read_recording, tick_record
+from teleop.record.recording import (
+    Recorder,
+    Recording,
+    package_versions,
+    read_recording,
+    tick_record,
+)
 from teleop.session import Session, StepSnapshot
 
 SCRIPT_FORMAT = 1

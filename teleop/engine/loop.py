@@ -36,16 +36,21 @@ from scene.materials import MATERIAL_NAMES
 from scene.robots import ROBOT_NAMES, robot_spec
 from teleop.config import Config
 from teleop.config_io import apply_overrides, config_from_dict, config_to_dict
+from teleop.engine.scan_worker import (
+    ScanWorker,
+    load_reconstruction,
+    save_reconstruction,
+    scan_request,
+)
 from teleop.events import Hold, Stall, event_from_dict
 from teleop.master.sources import SampleStream
-from teleop.recording import Recorder
+from teleop.record.recording import Recorder
 from teleop.runtime import (
     DeadlineGrid,
     MonotonicClock,
     request_realtime_priority,
     stall_gap_ns,
 )
-from teleop.scan_worker import ScanWorker, load_reconstruction, save_reconstruction, scan_request
 from teleop.session import CONTROLLER_MODES, Session, StepSnapshot
 
 MAX_JOINTS = 7

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from teleop.surface_features import FEATURE_VERSION, WindowSpec
+from haptics.estimation.surface_features import FEATURE_VERSION, WindowSpec
 
 MODEL_FORMAT = "telehaptics-surface-model"
 

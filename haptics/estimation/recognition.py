@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from teleop.surface_features import CONTACT_SIGNALS, friction_ratio, window_features
-from teleop.surface_model import SurfaceModel, SurfaceModelError
+from haptics.estimation.surface_features import CONTACT_SIGNALS, friction_ratio, window_features
+from haptics.estimation.surface_model import SurfaceModel, SurfaceModelError
 
 
 @dataclass(frozen=True)

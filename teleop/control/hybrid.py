@@ -32,8 +32,8 @@ import pinocchio as pin
 from haptics.dynamics import SlaveDynamics, spd_solve
 from scene.robots import RobotModel
 from teleop.config import FORCE_SOURCES, HybridForceConfig
-from teleop.control import ControlOutput
-from teleop.force_laws import LawInput, LawState, MpcSolver, effective_stiffness, gape_step
+from teleop.control.force_laws import LawInput, LawState, MpcSolver, effective_stiffness, gape_step
+from teleop.control.impedance import ControlOutput
 
 _DOWN = np.array([0.0, 0.0, -1.0])
 

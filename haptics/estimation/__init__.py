@@ -1,0 +1,1 @@
+"""haptics/estimation: see DESIGN.md."""

@@ -1,0 +1,1 @@
+"""teleop/bench: see DESIGN.md."""

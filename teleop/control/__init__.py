@@ -1,0 +1,1 @@
+"""teleop/control: see DESIGN.md."""

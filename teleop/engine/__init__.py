@@ -1,0 +1,1 @@
+"""teleop/engine: see DESIGN.md."""

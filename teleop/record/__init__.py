@@ -1,0 +1,1 @@
+"""teleop/record: see DESIGN.md."""
