@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from haptics._checks import finite, finite_vector, non_negative, positive
+from haptics._checks import finite, non_negative, positive
 from haptics.dynamics import SlaveDynamics
 
 
@@ -68,9 +68,3 @@ def impact_force_n(
     if normal_velocity_m_s >= 0.0:
         return 0.0
     return mass_kg * (1.0 + restitution) * (-normal_velocity_m_s) / dt_s
-
-
-def tangential_velocity(velocity_m_s: np.ndarray, normal: np.ndarray) -> np.ndarray:
-    """v_t = v - (v . n) n, the sliding velocity on the surface."""
-    finite_vector("tangential velocity", "velocity_m_s", velocity_m_s)
-    return velocity_m_s - float(velocity_m_s @ normal) * normal

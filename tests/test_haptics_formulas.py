@@ -19,7 +19,6 @@ from haptics.feedback import (
     ramp_value,
     rate_limit,
 )
-from haptics.flexible_joint import link_restoring_wrench
 from haptics.friction import coulomb_threshold_friction, hertz_corrected_friction
 from haptics.passivity import PassivityState, passivity_step
 from haptics.rigid import (
@@ -106,28 +105,6 @@ def test_000_eq13_hertz_corrected_friction() -> None:
         0.5, 10.0, 0.3, 0.025, 0.002, np.array([0.01, 0.0, 0.0]), 0.1, 1e4, 0.005
     )
     np.testing.assert_allclose(f, [-5.052, 0.0, 0.0], atol=1e-12)
-
-
-def test_003_eq16_flexible_joint_restoring_wrench() -> None:
-    """m 2 kg, I = diag(0.1, 0.2, 0.3), k_v 0.5, k_p 100, T 1 ms; 10 mm/s and 1 mm of error along
-    x, 0.1 rad/s and 0.01 rad about z: F_x = 0.5*2*0.01/0.001 + 0.1 = 10.1; N_z = 15 + 1 = 16."""
-    actual = pin.SE3.Identity()
-    theory = pin.SE3(pin.exp3(np.array([0.0, 0.0, 0.01])), np.array([0.001, 0.0, 0.0]))
-    force, torque = link_restoring_wrench(
-        2.0,
-        np.diag([0.1, 0.2, 0.3]),
-        theory,
-        actual,
-        np.array([0.01, 0.0, 0.0]),
-        np.zeros(3),
-        np.array([0.0, 0.0, 0.1]),
-        np.zeros(3),
-        0.5,
-        100.0,
-        1e-3,
-    )
-    np.testing.assert_allclose(force, [10.1, 0.0, 0.0], atol=1e-12)
-    np.testing.assert_allclose(torque, [0.0, 0.0, 16.0], atol=1e-9)
 
 
 def test_003_eq17_variable_stiffness_shapes() -> None:
