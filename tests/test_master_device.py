@@ -175,6 +175,32 @@ def test_mapping_scales_offsets_and_limits() -> None:
     np.testing.assert_allclose(t - ANCHOR.anchor_world_m, [1e-3, 0, 0])  # 1 m/s for 1 ms
 
 
+def test_each_mapping_gets_its_own_box_when_objects_are_freed_and_ids_reused() -> None:
+    """Many short-lived (anchor, config) pairs, each with its own box: a cache keyed by `id()`
+    handed a new pair a freed pair's box (CPython reuses the ids at once)."""
+    far = np.array([1.0, 1.0, 1.0])  # far outside every box: the target is the box's corner
+    for k in range(200):
+        half = 0.01 + 1e-3 * k
+        anchor = FixedMapping(np.array([0.3, 0.0, 0.5 + 1e-4 * (k % 7)]), np.eye(3))
+        cfg = MappingConfig(slave_box_half_m=(half, half, half), max_speed_m_s=0.0)
+        state, target = map_step(mapping_init(), anchor, cfg, far, False, 1e-3)
+        np.testing.assert_array_equal(target, anchor.anchor_world_m + half)
+        assert state.clipped
+        state, target = map_step(mapping_init(anchor, cfg), anchor, cfg, far, False, 1e-3)
+        np.testing.assert_array_equal(target, anchor.anchor_world_m + half)
+        del anchor, cfg, state
+
+
+def test_a_state_carried_to_another_config_takes_that_configs_box() -> None:
+    """The bounds a state carries apply only to the anchor and config they were made from."""
+    small = MappingConfig(slave_box_half_m=(0.01, 0.01, 0.01), max_speed_m_s=0.0)
+    large = MappingConfig(slave_box_half_m=(0.1, 0.1, 0.1), max_speed_m_s=0.0)
+    state, t = map_step(mapping_init(ANCHOR, small), ANCHOR, small, np.ones(3), False, 1e-3)
+    np.testing.assert_allclose(t, ANCHOR.anchor_world_m + 0.01)
+    _, t = map_step(state, ANCHOR, large, np.ones(3), False, 1e-3)
+    np.testing.assert_allclose(t, ANCHOR.anchor_world_m + 0.1)
+
+
 def test_events_round_trip_and_name_bad_fields() -> None:
     for event in (
         Clutch(True),

@@ -50,31 +50,47 @@ class FixedMapping:
 
 
 @dataclass(frozen=True)
-class _Bounds:
-    """The config's vectors as arrays, made once per (anchor, config) pair."""
+class MappingBounds:
+    """The workspace box of one (anchor, config) pair, as plain floats for the per-tick test.
 
-    origin: np.ndarray  # anchor + workspace offset
-    lo: list[float]  # plain floats: the per-tick inside test compares scalars
-    hi: list[float]
+    Made once per session by `mapping_bounds` and carried in `MappingState`; it holds the anchor
+    and the config it was made from, so `map_step` can tell by identity (never by `id()`, which
+    Python reuses for freed objects) whether it still applies.
+
+    Attributes:
+        anchor: the anchor it was made from.
+        config: the mapping config it was made from.
+        origin_world_m: (3,) anchor + workspace offset.
+        lo_world_m, hi_world_m: the slave box's corners (anchor -/+ the box's half sizes).
+    """
+
+    anchor: FixedMapping
+    config: MappingConfig
+    origin_world_m: np.ndarray
+    lo_world_m: tuple[float, float, float]
+    hi_world_m: tuple[float, float, float]
 
 
-_BOUNDS_CACHE: dict[tuple[int, int], _Bounds] = {}
+def mapping_bounds(anchor: FixedMapping, config: MappingConfig) -> MappingBounds:
+    """The workspace box of `anchor` under `config`.
 
+    Args:
+        anchor: where the mapping is anchored.
+        config: the mapping's settings (workspace offset, box half sizes).
 
-def _bounds(anchor: FixedMapping, config: MappingConfig) -> _Bounds:
-    key = (id(anchor), id(config))
-    b = _BOUNDS_CACHE.get(key)
-    if b is None:
-        half = np.asarray(config.slave_box_half_m, dtype=float)
-        b = _Bounds(
-            anchor.anchor_world_m + np.asarray(config.workspace_offset_m, dtype=float),
-            (anchor.anchor_world_m - half).tolist(),
-            (anchor.anchor_world_m + half).tolist(),
-        )
-        if len(_BOUNDS_CACHE) > 64:  # sessions come and go: keep the cache small
-            _BOUNDS_CACHE.clear()
-        _BOUNDS_CACHE[key] = b
-    return b
+    Returns:
+        The bounds, for `mapping_init` or to carry in a `MappingState`.
+    """
+    half = np.asarray(config.slave_box_half_m, dtype=float)
+    lo = anchor.anchor_world_m - half
+    hi = anchor.anchor_world_m + half
+    return MappingBounds(
+        anchor,
+        config,
+        anchor.anchor_world_m + np.asarray(config.workspace_offset_m, dtype=float),
+        (float(lo[0]), float(lo[1]), float(lo[2])),
+        (float(hi[0]), float(hi[1]), float(hi[2])),
+    )
 
 
 @dataclass(frozen=True)
@@ -86,6 +102,8 @@ class MappingState:
     clutched: whether the clutch was held last tick.
     master_at_clutch_m: the master position when the clutch was pressed.
     clipped: whether the last target was clipped to the slave's box.
+    bounds: the workspace box, made once (by `mapping_init`, or by the first `map_step`) and
+        carried from tick to tick.
     """
 
     offset_m: np.ndarray
@@ -94,11 +112,23 @@ class MappingState:
     clutched: bool = False
     master_at_clutch_m: np.ndarray | None = None
     clipped: bool = False
+    bounds: MappingBounds | None = None
 
 
-def mapping_init() -> MappingState:
-    """A mapping with no indexing offset yet."""
-    return MappingState(offset_m=np.zeros(3))
+def mapping_init(
+    anchor: FixedMapping | None = None, config: MappingConfig | None = None
+) -> MappingState:
+    """A mapping with no indexing offset yet.
+
+    Args:
+        anchor, config: when both are given, the workspace box is made now; otherwise the first
+            `map_step` makes it (once: the state carries it on).
+
+    Returns:
+        The initial state.
+    """
+    bounds = None if anchor is None or config is None else mapping_bounds(anchor, config)
+    return MappingState(offset_m=np.zeros(3), bounds=bounds)
 
 
 def map_step(
@@ -114,18 +144,23 @@ def map_step(
     While the clutch is held the slave target stays put; on release the master's motion during
     the hold becomes an offset, so the slave resumes from where it stopped (indexing). The raw
     target is then clipped to the slave's box and rate-limited (speed, then acceleration).
+    The box is the state's `bounds` when they were made for this `anchor` and `config` (the
+    same objects), else it is made here and carried in the new state.
     """
     offset = state.offset_m
+    b = state.bounds
+    if b is None or b.anchor is not anchor or b.config is not config:
+        b = mapping_bounds(anchor, config)
     if clutch:
         held_at = state.master_at_clutch_m if state.clutched else master_m
         if state.target_m is not None:
-            return MappingState(offset, state.target_m, np.zeros(3), True, held_at), state.target_m
+            held = MappingState(offset, state.target_m, np.zeros(3), True, held_at, False, b)
+            return held, state.target_m
         clutch = False  # nothing to hold yet: the first tick maps normally
     elif state.clutched and state.master_at_clutch_m is not None:
         offset = offset - config.scale * (master_m - state.master_at_clutch_m)
-    b = _bounds(anchor, config)
-    raw = b.origin + offset + config.scale * master_m
-    lo, hi = b.lo, b.hi
+    raw = b.origin_world_m + offset + config.scale * master_m
+    lo, hi = b.lo_world_m, b.hi_world_m
     x, y, z = raw.tolist()
     inside = lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1] and lo[2] <= z <= hi[2]
     target = raw if inside else np.clip(raw, lo, hi)
@@ -137,7 +172,7 @@ def map_step(
             dv = _limit(velocity - state.velocity_m_s, config.max_accel_m_s2 * dt_s)
             velocity = state.velocity_m_s + dv
         target = state.target_m + velocity * dt_s
-    return MappingState(offset, target, velocity, False, None, not inside), target
+    return MappingState(offset, target, velocity, False, None, not inside, b), target
 
 
 def _limit(v: np.ndarray, max_norm: float) -> np.ndarray:
