@@ -4,8 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-CONTACT_MODEL_CHOICES = ("material", "rigid", "hertz", "kelvin_voigt", "pybullet")
-FRICTION_MODEL_CHOICES = ("coulomb", "hertz", "none")
+from scene.materials import CONTACT_MODELS
+
+# "material": each material's own law; the materials' laws (scene.materials.CONTACT_MODELS, one
+# per entry of haptics.renderer.NORMAL_MODELS); "pybullet": the simulation's own force.
+CONTACT_MODEL_CHOICES: tuple[str, ...] = ("material", *CONTACT_MODELS, "pybullet")
+FRICTION_MODEL_CHOICES: tuple[str, ...] = ("coulomb", "hertz", "none")
 
 
 @dataclass(frozen=True)

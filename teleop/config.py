@@ -12,6 +12,10 @@ from teleop.master.filters import FilterConfig
 from teleop.master.mapping import MappingConfig
 from teleop.master.sources import ScriptConfig
 
+# The choices of HybridForceConfig's named settings: validation, the CLI and the page read these.
+FORCE_SOURCES: tuple[str, ...] = ("estimated", "sensor")
+FORCE_LAWS: tuple[str, ...] = ("impedance", "mpc", "gape", "cfe")
+
 
 @dataclass(frozen=True)
 class HybridForceConfig:
@@ -41,9 +45,14 @@ class HybridForceConfig:
             "sensor" (the simulation's contact force, as an F/T sensor would give it).
         adjust_orientation: turn the tool toward the predicted normal (eq 38-42).
         predict_profile: correct the reference height by the profile (eq 27-33).
-        force_law: how the normal amendment is found: "impedance" (001 eq 22-23), "mpc"
-            (000 eq 15-16), "gape" or "cfe" (000's baselines); see teleop/force_laws.py.
+        force_law: how the normal amendment is found, one of `FORCE_LAWS`: "impedance"
+            (001 eq 22-23), "mpc" (000 eq 15-16), "gape" or "cfe" (000's baselines); see
+            teleop/control/force_laws.py.
         gape_time_constant_s: the GaPE baseline's force time constant.
+
+    Raises:
+        ValueError: `force_source` or `force_law` is not one of its choices (the message names
+            them); the numbers are checked by `teleop.control.hybrid.check_hybrid`.
     """
 
     period_s: float = 0.004
@@ -70,8 +79,15 @@ class HybridForceConfig:
     force_law: str = "impedance"
     gape_time_constant_s: float = 0.05
 
+    def __post_init__(self) -> None:
+        _check_choice("hybrid force: force_source", self.force_source, FORCE_SOURCES)
+        _check_choice("hybrid force: force_law", self.force_law, FORCE_LAWS)
 
-FORCE_SOURCES = ("estimated", "sensor")
+
+def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
+    """Raises ValueError naming `name`, the bad `value` and the valid `choices`."""
+    if value not in choices:
+        raise ValueError(f"{name}={value!r}; use one of {', '.join(choices)}")
 
 
 @dataclass(frozen=True)

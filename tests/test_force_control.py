@@ -17,7 +17,8 @@ from haptics.estimation.sensorless import (
     output_torque_nm,
 )
 from scene.robots import RobotModel
-from teleop.config import Config, HybridForceConfig
+from teleop.config import FORCE_LAWS, FORCE_SOURCES, Config, HybridForceConfig
+from teleop.config_io import config_from_dict
 from teleop.control.hybrid import (
     ImpedanceState,
     impedance_step,
@@ -200,3 +201,21 @@ def test_hybrid_force_with_the_estimate_needs_the_sensorless_drives(panda: Robot
     bad = replace(controller, mode="admittance")
     with pytest.raises(ValueError, match="mode='admittance'"):
         Session(replace(config, teleop=replace(config.teleop, controller=bad)), robot=panda)
+
+
+def test_an_unknown_force_law_is_refused_naming_the_choices() -> None:
+    """It used to run the MPC silently (anything not impedance, cfe or gape fell through)."""
+    with pytest.raises(ValueError, match=r"force_law='mcp'; use one of impedance, mpc, gape, cfe"):
+        HybridForceConfig(force_law="mcp")
+    with pytest.raises(ValueError, match=r"force_source='ft'; use one of estimated, sensor"):
+        HybridForceConfig(force_source="ft")
+    data = {"teleop": {"controller": {"hybrid": {"force_law": "mcp"}}}}
+    with pytest.raises(ValueError, match=r"config\.teleop\.controller\.hybrid: .*'mcp'.*gape"):
+        config_from_dict(data)  # a scenario file or the page's settings
+
+
+def test_every_force_law_and_source_is_accepted() -> None:
+    for law in FORCE_LAWS:
+        for source in FORCE_SOURCES:
+            config = HybridForceConfig(force_law=law, force_source=source)
+            assert (config.force_law, config.force_source) == (law, source)

@@ -32,7 +32,7 @@ from scene.config import CONTACT_SURFACES, RobotConfig
 from scene.materials import MATERIAL_NAMES, get_material
 from scene.robots import ROBOT_NAMES, load_robot, tool_pose
 from scene.world import PRESETS, layout_for, preset_boxes
-from teleop.config import Config
+from teleop.config import FORCE_LAWS, Config
 from teleop.engine.loop import MODELS, Engine, EngineConfig
 from teleop.engine.loop import field as snap_field
 from teleop.master.filters import MOTION_FILTERS
@@ -325,7 +325,7 @@ class TeleopApp:
             )
             law = gui.add_dropdown(
                 "Force law",
-                ("impedance", "mpc", "gape", "cfe"),
+                FORCE_LAWS,
                 initial_value=cfg.teleop.controller.hybrid.force_law,
                 hint="impedance: 001 eq 22-23; mpc: 000's MPC on the EKF's stiffness; gape and "
                 "cfe: 000's baselines (the page plots the EKF's stiffness with mpc and gape)",

@@ -14,6 +14,8 @@ reference along the normal (the hybrid controller then executes x_d = x_r + e n_
 - "cfe" (000 sec 4.2.2 (i), "contact force estimation + position control"): the depth at which
   the Hertz model (eq 11) of the material under the tool gives F_d, d = (3 F_d / (4 E R^1/2))^2/3,
   held by position control from the contact point (no force feedback).
+
+The list of laws ("impedance" is 001's, in teleop/control/hybrid.py) is `teleop.config.FORCE_LAWS`.
 """
 
 from __future__ import annotations
@@ -34,7 +36,6 @@ if TYPE_CHECKING:
     from scene.materials import Material
     from scene.robots import RobotModel
 
-FORCE_LAWS = ("impedance", "mpc", "gape", "cfe")
 _SOLVED = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 # A plan stopped by the iteration cap is used only this close to feasible (N or m per row).
 _MAX_PRIMAL_RESIDUAL = 1e-4

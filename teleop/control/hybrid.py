@@ -31,7 +31,7 @@ import pinocchio as pin
 
 from haptics.dynamics import SlaveDynamics, spd_solve
 from scene.robots import RobotModel
-from teleop.config import FORCE_SOURCES, HybridForceConfig
+from teleop.config import HybridForceConfig
 from teleop.control.force_laws import LawInput, LawState, MpcSolver, effective_stiffness, gape_step
 from teleop.control.impedance import ControlOutput
 
@@ -39,7 +39,7 @@ _DOWN = np.array([0.0, 0.0, -1.0])
 
 
 def check_hybrid(config: HybridForceConfig, dt_s: float) -> None:
-    """Names the first unusable setting."""
+    """Names the first unusable number (the named choices are checked when the config is made)."""
     ticks = config.period_s / dt_s
     if not (config.period_s > 0 and abs(ticks - round(ticks)) < 1e-9 and round(ticks) >= 1):
         raise ValueError(
@@ -61,10 +61,6 @@ def check_hybrid(config: HybridForceConfig, dt_s: float) -> None:
             raise ValueError(f"hybrid force: {name} must be >= 0, got {getattr(config, name)}")
     if config.history < 3:
         raise ValueError(f"hybrid force: history must be >= 3, got {config.history}")
-    if config.force_source not in FORCE_SOURCES:
-        raise ValueError(
-            f"hybrid force: force_source={config.force_source!r}; use one of {FORCE_SOURCES}"
-        )
 
 
 # -- eq 22-23: the discrete impedance model with the force-deviation integral ------------------

@@ -31,7 +31,7 @@ from haptics.estimation.stiffness_ekf import ContactGeometry, EkfConfig, ekf_ini
 from scene.config import RobotConfig
 from scene.materials import get_material, linearised_hertz_stiffness_n_per_m
 from scene.robots import RobotModel, load_robot
-from teleop.config import Config
+from teleop.config import FORCE_LAWS, Config
 from teleop.events import SetMaterial
 from teleop.master.sources import WaypointPath
 from teleop.session import Session
@@ -375,7 +375,7 @@ def paper_table3() -> list[dict[str, Any]]:
     ]
 
 
-METHODS = ("mpc", "gape", "cfe")
+METHODS = tuple(law for law in FORCE_LAWS if law != "impedance")  # 000's MPC, its baselines
 CONTINUOUS_FORCES_N = (5.0, 10.0, 15.0)
 CROSS_SPEED_M_S = 0.02
 CROSS_SCALE = 2.5
