@@ -209,10 +209,10 @@ def _voxel_labels(
 def _mesh(pcd: o3d.geometry.PointCloud, config: ReconstructionConfig) -> o3d.geometry.TriangleMesh:
     """Poisson (trimmed where the points are sparse) or ball pivoting."""
     if config.method == "poisson":
-        mesh, density = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
+        mesh, density_vector = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
             pcd, depth=config.poisson_depth
         )
-        density = np.asarray(density)
+        density = np.asarray(density_vector)
         if config.density_quantile > 0 and density.size:
             mesh.remove_vertices_by_mask(density < np.quantile(density, config.density_quantile))
         # Poisson closes the surface far beyond the points; nothing outside their box is real.

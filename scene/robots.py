@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 import pinocchio as pin
 
 from scene._urdf_panda import panda_urdf_path
@@ -75,7 +76,7 @@ def tool_pose(robot: RobotModel, q_rad: np.ndarray) -> pin.SE3:
     return data.oMf[robot.tool_frame_id].copy()
 
 
-def _readonly(values: np.ndarray) -> np.ndarray:
+def _readonly(values: npt.ArrayLike) -> npt.NDArray[np.float64]:
     out = np.array(values, dtype=float)
     out.flags.writeable = False
     return out

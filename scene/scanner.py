@@ -270,7 +270,7 @@ def scan_world(
     sigma = config.noise_sigma0_m + config.noise_k_per_m * depth * depth
     noisy = depth + sigma * rng.standard_normal(depth.shape)
     pts = eye + (pts - eye) * (noisy / depth)[:, None]
-    ids, labels = np.unique(labels_raw, return_inverse=True)
+    ids, inverse = np.unique(labels_raw, return_inverse=True)
     names = tuple(body_names.get(int(b), f"body{int(b)}") for b in ids)
     counts = {
         "pixels": w * h,
@@ -280,7 +280,7 @@ def scan_world(
         "shadowed": shadowed,
         "measured": int(pts.shape[0]),
     }
-    labels = labels.astype(np.int32).reshape(-1)
+    labels = inverse.astype(np.int32).reshape(-1)
     return Scan(pts, labels, names, pose, counts, time.perf_counter() - t0)
 
 

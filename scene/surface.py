@@ -67,7 +67,11 @@ class SurfaceIndex:
         self.label_names = tuple(label_names)
         self._triangle_names = [self.label_names[i] for i in labels]
         self._scene = o3d.t.geometry.RaycastingScene()
-        self._scene.add_triangles(o3d.core.Tensor(vertices), o3d.core.Tensor(tris))
+        # open3d's stub makes Tensor's dtype and device required; they default at run time.
+        self._scene.add_triangles(
+            o3d.core.Tensor(vertices),  # type: ignore[call-overload]
+            o3d.core.Tensor(tris),  # type: ignore[call-overload]
+        )
         # The query tensor shares memory with this array: each query writes into it in place.
         self._query = np.zeros((1, 3), dtype=np.float32)
         self._query_tensor = o3d.core.Tensor.from_numpy(self._query)
@@ -93,7 +97,9 @@ class SurfaceIndex:
 
     def distances(self, points_m: np.ndarray) -> np.ndarray:
         """(N,) unsigned distances of (N, 3) points to the surface (batched, for evaluation)."""
-        pts = o3d.core.Tensor(np.ascontiguousarray(points_m, dtype=np.float32).reshape(-1, 3))
+        pts = o3d.core.Tensor(  # type: ignore[call-overload]  # dtype, device default (stub)
+            np.ascontiguousarray(points_m, dtype=np.float32).reshape(-1, 3)
+        )
         return self._scene.compute_distance(pts).numpy().astype(float)
 
 

@@ -12,9 +12,10 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import numpy as np
+import numpy.typing as npt
 import pybullet as p
 
 from scene.config import SceneConfig
@@ -263,10 +264,10 @@ class PhysicsWorld:
             name,
             body,
             material,
-            tuple(center_m),
-            tuple(half_extents_m),
+            cast("tuple[float, float, float]", tuple(center_m)),
+            cast("tuple[float, float, float]", tuple(half_extents_m)),
             shape,
-            tuple(orientation_xyzw),
+            cast("tuple[float, float, float, float]", tuple(orientation_xyzw)),
         )
         self.objects[name] = obj
         self._apply_material(body, material)
@@ -360,20 +361,24 @@ class PhysicsWorld:
             physicsClientId=c,
         )
 
-    def reset(self, q_rad: Sequence[float], qd_rad_s: Sequence[float] | None = None) -> None:
+    def reset(
+        self,
+        q_rad: Sequence[float] | npt.NDArray[np.float64],
+        qd_rad_s: Sequence[float] | npt.NDArray[np.float64] | None = None,
+    ) -> None:
         """Teleports the robot to `q_rad` (and `qd_rad_s`, default zero)."""
         qd = np.zeros(len(self.joint_indices)) if qd_rad_s is None else qd_rad_s
         for j, qi, vi in zip(self.joint_indices, q_rad, qd, strict=True):
             p.resetJointState(self.robot_body, j, float(qi), float(vi), physicsClientId=self.client)
 
-    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+    def joint_state(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """Returns (q_rad, qd_rad_s), each (nq,)."""
         states = p.getJointStates(self.robot_body, self.joint_indices, physicsClientId=self.client)
         q = np.array([s[0] for s in states])
         qd = np.array([s[1] for s in states])
         return q, qd
 
-    def apply_torques(self, tau_nm: np.ndarray) -> None:
+    def apply_torques(self, tau_nm: npt.NDArray[np.float64]) -> None:
         """Commands joint torques for the next step."""
         p.setJointMotorControlArray(
             self.robot_body,

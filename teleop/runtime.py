@@ -12,18 +12,22 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, TypeVar
 
 import numpy as np
+import numpy.typing as npt
+
+_SnapshotT_co = TypeVar("_SnapshotT_co", covariant=True)
+_SnapshotT = TypeVar("_SnapshotT")
 
 
-class Steppable(Protocol):
-    """What a runner drives: `Session` and test doubles alike."""
+class Steppable(Protocol[_SnapshotT_co]):
+    """What a runner drives: `Session` and test doubles alike; `step` returns a snapshot."""
 
     dt_s: float
-    stage_ns: np.ndarray  # (n_stages,) cost of the last tick per stage
+    stage_ns: npt.NDArray[np.int64]  # (n_stages,) cost of the last tick per stage
 
-    def step(self, dt_s: float) -> object:
+    def step(self, dt_s: float) -> _SnapshotT_co:
         """Runs one tick."""
         ...
 
@@ -92,7 +96,7 @@ class Percentiles:
     max: float
 
     @staticmethod
-    def of_ns(values_ns: np.ndarray) -> Percentiles:
+    def of_ns(values_ns: npt.NDArray[np.int64]) -> Percentiles:
         """Percentiles of nanosecond samples, reported in microseconds (zeros when empty)."""
         if values_ns.size == 0:
             return Percentiles(0.0, 0.0, 0.0)
@@ -100,7 +104,9 @@ class Percentiles:
         return Percentiles(float(p50) / 1e3, float(p99) / 1e3, float(values_ns.max()) / 1e3)
 
 
-def stage_stats(stage_names: tuple[str, ...], stage_ns: np.ndarray) -> dict[str, Percentiles]:
+def stage_stats(
+    stage_names: tuple[str, ...], stage_ns: npt.NDArray[np.int64]
+) -> dict[str, Percentiles]:
     """Per-stage cost percentiles from an (n_ticks, n_stages) array of nanoseconds."""
     assert stage_ns.ndim == 2 and stage_ns.shape[1] == len(stage_names)
     return {name: Percentiles.of_ns(stage_ns[:, i]) for i, name in enumerate(stage_names)}
@@ -112,7 +118,7 @@ class FreeRunStats:
 
     steps: int
     wall_s: float
-    stage_ns: np.ndarray  # (steps, n_stages)
+    stage_ns: npt.NDArray[np.int64]  # (steps, n_stages)
 
     @property
     def steps_per_s(self) -> float:
@@ -121,9 +127,9 @@ class FreeRunStats:
 
 
 def run_deterministic(
-    session: Steppable,
+    session: Steppable[_SnapshotT],
     steps: int,
-    on_step: Callable[[object], None] | None = None,
+    on_step: Callable[[_SnapshotT], None] | None = None,
     clock: Callable[[], int] = time.perf_counter_ns,
 ) -> FreeRunStats:
     """Runs `steps` ticks back to back with no pacing (bench, tests, replay, experiments).
@@ -167,11 +173,11 @@ class PacedStats:
     slots: int
     executed: int
     dropped_ticks: int
-    lateness_ns: np.ndarray
-    start_ns: np.ndarray
+    lateness_ns: npt.NDArray[np.int64]
+    start_ns: npt.NDArray[np.int64]
     late_threshold_ns: int
     wall_s: float
-    stage_ns: np.ndarray
+    stage_ns: npt.NDArray[np.int64]
 
     @property
     def rate_hz(self) -> float:
@@ -269,7 +275,7 @@ class DeadlineGrid:
 
 
 def run_paced(
-    session: Steppable,
+    session: Steppable[object],
     slots: int,
     clock: Clock,
     period_ns: int = 1_000_000,

@@ -6,7 +6,7 @@ import math
 import time
 from collections import deque
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -329,7 +329,7 @@ class Session:
                 scene_changed = True
             elif isinstance(event, AddObstacle):
                 material = get_material(event.material, self.config.scene.material_set)
-                half = tuple(0.5 * s for s in event.size_m)
+                half = cast("tuple[float, float, float]", tuple(0.5 * s for s in event.size_m))
                 self.world.add_box(event.name, event.center_m, half, material)
                 scene_changed = True
             elif isinstance(event, MoveObject):
@@ -581,6 +581,7 @@ class Session:
                 law_input,
                 None if estimator is None else estimator.mpc,
             )
+            assert h.x_d_m is not None and h.R_d is not None  # outer_step sets both demands
             q_d = ik_step(
                 self.robot,
                 self._ik_data,

@@ -108,10 +108,10 @@ _MODEL_MATERIALS = {
 
 def _renderer_costs(
     config: Config, model: RobotModel, path: WaypointPath, approach_steps: int, steps: int = 1000
-) -> dict[str, dict[str, float]]:
+) -> dict[str, dict[str, float | str]]:
     """The render stage's p50 / p99 (us) for each contact model, pressing and sliding."""
     render = STAGE_NAMES.index("render")
-    out: dict[str, dict[str, float]] = {}
+    out: dict[str, dict[str, float | str]] = {}
     for name, material in _MODEL_MATERIALS.items():
         cfg = replace(
             config,

@@ -82,7 +82,7 @@ def run_scan_bench(
         if progress is not None:
             progress(done, total_parts)
 
-    runs = []
+    runs: list[dict[str, Any]] = []  # one JSON record per repeat
     with PhysicsWorld(robot, config.scene) as world:
         for k in range(repeats):
             t0 = time.perf_counter()
