@@ -7,6 +7,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 
 # Indices into a pybullet contact-point tuple (see pybullet's getContactPoints).
 _BODY_A, _BODY_B, _LINK_A, _LINK_B = 1, 2, 3, 4
@@ -14,7 +15,7 @@ _POS_ON_A, _POS_ON_B, _NORMAL_ON_B, _DISTANCE, _NORMAL_FORCE = 5, 6, 7, 8, 9
 _FRICTION_1, _FRICTION_DIR_1, _FRICTION_2, _FRICTION_DIR_2 = 10, 11, 12, 13
 
 
-def _zeros3() -> np.ndarray:
+def _zeros3() -> npt.NDArray[np.float64]:
     out = np.zeros(3)
     out.flags.writeable = False
     return out
@@ -38,14 +39,14 @@ class ContactRecord:
     in_contact: bool = False
     n_points: int = 0
     body: str = ""
-    point_world_m: np.ndarray = field(default_factory=_zeros3)
-    normal_world: np.ndarray = field(default_factory=_zeros3)
+    point_world_m: npt.NDArray[np.float64] = field(default_factory=_zeros3)
+    normal_world: npt.NDArray[np.float64] = field(default_factory=_zeros3)
     normal_force_n: float = 0.0
-    friction_force_world_n: np.ndarray = field(default_factory=_zeros3)
+    friction_force_world_n: npt.NDArray[np.float64] = field(default_factory=_zeros3)
     penetration_m: float = 0.0
 
     @property
-    def force_world_n(self) -> np.ndarray:
+    def force_world_n(self) -> npt.NDArray[np.float64]:
         """(3,) total contact force on the tool: normal plus friction."""
         return self.normal_force_n * self.normal_world + self.friction_force_world_n
 

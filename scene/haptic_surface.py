@@ -16,6 +16,7 @@ import time
 from dataclasses import dataclass, replace
 
 import numpy as np
+import numpy.typing as npt
 
 from scene.config import CONTACT_SURFACES, SceneConfig
 from scene.contact import ContactRecord
@@ -129,7 +130,7 @@ class HapticSurface:
         self.scan_errors += 1
         self.last_error = message
 
-    def contact(self, sensed: ContactRecord, goal_m: np.ndarray) -> ContactRecord:
+    def contact(self, sensed: ContactRecord, goal_m: npt.NDArray[np.float64]) -> ContactRecord:
         """The rendered contact: the proxy's geometry with the simulation's sensed forces.
 
         Args:

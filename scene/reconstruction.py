@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import open3d as o3d
 from scipy.spatial import cKDTree
 
@@ -42,13 +44,13 @@ class Reconstruction:
         method: the meshing method.
     """
 
-    vertices_m: np.ndarray
-    triangles: np.ndarray
-    triangle_labels: np.ndarray
+    vertices_m: npt.NDArray[np.float64]
+    triangles: npt.NDArray[np.integer[Any]]
+    triangle_labels: npt.NDArray[np.integer[Any]]
     label_names: tuple[str, ...]
-    cloud_m: np.ndarray
-    cloud_labels: np.ndarray
-    scanner_m: np.ndarray
+    cloud_m: npt.NDArray[np.float64]
+    cloud_labels: npt.NDArray[np.integer[Any]]
+    scanner_m: npt.NDArray[np.float64]
     timings_s: dict[str, float]
     method: str
 
@@ -94,7 +96,10 @@ def _flat_share(pcd: o3d.geometry.PointCloud, radius_m: float) -> float:
 
 
 def reconstruct(
-    scan: Scan, config: ReconstructionConfig, workspace_lo_m: np.ndarray, workspace_hi_m: np.ndarray
+    scan: Scan,
+    config: ReconstructionConfig,
+    workspace_lo_m: npt.NDArray[np.float64],
+    workspace_hi_m: npt.NDArray[np.float64],
 ) -> Reconstruction:
     """Reconstructs the scanned surface inside the workspace box.
 
@@ -159,7 +164,7 @@ def reconstruct(
     mesh.remove_degenerate_triangles()
     t["decimate"] = time.perf_counter()
     vertices = np.asarray(mesh.vertices, dtype=float).copy()
-    triangles = np.asarray(mesh.triangles, dtype=np.int32).copy()
+    triangles: npt.NDArray[np.integer[Any]] = np.asarray(mesh.triangles, dtype=np.int32).copy()
     if triangles.shape[0] == 0:
         raise ScanError(f"scan: {n} points gave no surface ({config.method})")
     triangles = _face_scanner(vertices, triangles, scanner)
@@ -189,8 +194,12 @@ def reconstruct(
 
 
 def _voxel_labels(
-    raw: np.ndarray, raw_labels: np.ndarray, down: np.ndarray, origin: np.ndarray, voxel_m: float
-) -> np.ndarray:
+    raw: npt.NDArray[np.float64],
+    raw_labels: npt.NDArray[np.integer[Any]],
+    down: npt.NDArray[np.float64],
+    origin: npt.NDArray[np.float64],
+    voxel_m: float,
+) -> npt.NDArray[np.integer[Any]]:
     """The label of each down-sampled point: that of a scan point in the same voxel (a voxel's
     mean lies inside it, so its key finds it)."""
     shift = np.floor((raw.min(axis=0) - origin) / voxel_m).astype(np.int64)
@@ -198,7 +207,7 @@ def _voxel_labels(
     down_ijk = np.floor((down - origin) / voxel_m).astype(np.int64) - shift
     down_ijk = np.clip(down_ijk, 0, raw_ijk.max(axis=0))
 
-    def key(ijk: np.ndarray) -> np.ndarray:
+    def key(ijk: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
         return (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
 
     keys, first = np.unique(key(raw_ijk), return_index=True)
@@ -225,7 +234,11 @@ def _mesh(pcd: o3d.geometry.PointCloud, config: ReconstructionConfig) -> o3d.geo
     return o3d.geometry.TriangleMesh.create_from_point_cloud_ball_pivoting(pcd, radii)
 
 
-def _face_scanner(vertices: np.ndarray, triangles: np.ndarray, scanner: np.ndarray) -> np.ndarray:
+def _face_scanner(
+    vertices: npt.NDArray[np.float64],
+    triangles: npt.NDArray[np.integer[Any]],
+    scanner: npt.NDArray[np.float64],
+) -> npt.NDArray[np.integer[Any]]:
     """Re-winds triangles whose normal faces away from the scanner (the proxy's free side)."""
     a, b, c = (vertices[triangles[:, i]] for i in range(3))
     normal = np.cross(b - a, c - a)

@@ -52,11 +52,11 @@ class RobotModel:
     tool_frame_id: int
     flange_frame: str
     tool_radius_m: float
-    q_lower_rad: np.ndarray
-    q_upper_rad: np.ndarray
-    v_max_rad_s: np.ndarray
-    tau_max_nm: np.ndarray
-    home_q_rad: np.ndarray
+    q_lower_rad: npt.NDArray[np.float64]
+    q_upper_rad: npt.NDArray[np.float64]
+    v_max_rad_s: npt.NDArray[np.float64]
+    tau_max_nm: npt.NDArray[np.float64]
+    home_q_rad: npt.NDArray[np.float64]
 
     @property
     def nq(self) -> int:
@@ -69,7 +69,7 @@ class RobotModel:
         return self.model.nv > 6
 
 
-def tool_pose(robot: RobotModel, q_rad: np.ndarray) -> pin.SE3:
+def tool_pose(robot: RobotModel, q_rad: npt.NDArray[np.float64]) -> pin.SE3:
     """T_world_tool: the tool-sphere frame at configuration `q_rad` (the base is the world)."""
     data = robot.model.createData()
     pin.framesForwardKinematics(robot.model, data, q_rad)

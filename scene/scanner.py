@@ -14,8 +14,10 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import pybullet as p
 from scipy.ndimage import maximum_filter
 
@@ -35,14 +37,14 @@ class ScannerPose:
         projection: pybullet's projection matrix (16, column-major).
     """
 
-    T_world_camera: np.ndarray
-    T_world_projector: np.ndarray
+    T_world_camera: npt.NDArray[np.float64]
+    T_world_projector: npt.NDArray[np.float64]
     view: tuple[float, ...]
     projector_view: tuple[float, ...]
     projection: tuple[float, ...]
 
     @property
-    def camera_position_m(self) -> np.ndarray:
+    def camera_position_m(self) -> npt.NDArray[np.float64]:
         """(3,) the camera's centre in the world."""
         return self.T_world_camera[:3, 3]
 
@@ -61,8 +63,8 @@ class Scan:
         scan_s: wall time of the scan.
     """
 
-    points_world_m: np.ndarray
-    labels: np.ndarray
+    points_world_m: npt.NDArray[np.float64]
+    labels: npt.NDArray[np.integer[Any]]
     label_names: tuple[str, ...]
     pose: ScannerPose
     counts: dict[str, int]
@@ -88,7 +90,9 @@ def _check(config: ScannerConfig) -> None:
         raise ValueError("scanner: need 0 <= grazing_start_deg < grazing_max_deg <= 90")
 
 
-def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+def _look_at(
+    eye: npt.NDArray[np.float64], target: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
     """(4, 4) an OpenGL camera frame at `eye` looking at `target`, world z up."""
     forward = target - eye
     norm = float(np.linalg.norm(forward))
@@ -104,12 +108,12 @@ def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     return T
 
 
-def _view_matrix(T_world_camera: np.ndarray) -> tuple[float, ...]:
+def _view_matrix(T_world_camera: npt.NDArray[np.float64]) -> tuple[float, ...]:
     """pybullet's column-major view matrix (world -> camera) of a camera frame."""
     return tuple(np.linalg.inv(T_world_camera).T.reshape(-1).tolist())
 
 
-def scanner_pose(config: ScannerConfig, anchor_world_m: np.ndarray) -> ScannerPose:
+def scanner_pose(config: ScannerConfig, anchor_world_m: npt.NDArray[np.float64]) -> ScannerPose:
     """The scanner's pose: the camera at `anchor + camera_offset_m` aiming at
     `anchor + look_at_offset_m`, the projector `baseline_m` beside it aiming at the same point.
 
@@ -133,7 +137,7 @@ def scanner_pose(config: ScannerConfig, anchor_world_m: np.ndarray) -> ScannerPo
 
 def _render(
     client: int, view: tuple[float, ...], projection: tuple[float, ...], w: int, h: int
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.integer[Any]]]:
     """(depth buffer in [0, 1], segmentation) each (h, w), from pybullet's TinyRenderer."""
     _, _, _, depth, seg = p.getCameraImage(
         w,
@@ -147,12 +151,14 @@ def _render(
     return np.asarray(depth, dtype=float).reshape(h, w), np.asarray(seg).reshape(h, w)
 
 
-def _eye_depth(buffer: np.ndarray, near: float, far: float) -> np.ndarray:
+def _eye_depth(buffer: npt.NDArray[np.float64], near: float, far: float) -> npt.NDArray[np.float64]:
     """The OpenGL depth buffer as distance along the optical axis (m)."""
     return far * near / (far - (far - near) * buffer)
 
 
-def _camera_points(z: np.ndarray, projection: tuple[float, ...]) -> np.ndarray:
+def _camera_points(
+    z: npt.NDArray[np.float64], projection: tuple[float, ...]
+) -> npt.NDArray[np.float64]:
     """(h, w, 3) points in the camera frame from axis depth `z`.
 
     TinyRenderer samples pixel (row i, column j) at NDC (2 j / w - 1, 1 - 2 (i + 1) / h), not at
@@ -165,7 +171,9 @@ def _camera_points(z: np.ndarray, projection: tuple[float, ...]) -> np.ndarray:
     return np.stack((u * z / P[0, 0], v * z / P[1, 1], -z), axis=-1)
 
 
-def _grazing_cosine(points: np.ndarray, eye: np.ndarray) -> np.ndarray:
+def _grazing_cosine(
+    points: npt.NDArray[np.float64], eye: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
     """(h, w) |cos| of the angle between each pixel's ray and the surface normal there.
 
     The normal comes from central differences of the ideal depth image; across a depth jump it is
@@ -183,12 +191,12 @@ def _grazing_cosine(points: np.ndarray, eye: np.ndarray) -> np.ndarray:
 
 
 def _lit(
-    points_world: np.ndarray,
+    points_world: npt.NDArray[np.float64],
     pose: ScannerPose,
-    shadow_z: np.ndarray,
+    shadow_z: npt.NDArray[np.float64],
     projection: tuple[float, ...],
     tolerance_m: float,
-) -> np.ndarray:
+) -> npt.NDArray[np.bool_]:
     """(N,) whether the projector lights each point (shadow mapping on its depth map)."""
     h, w = shadow_z.shape
     T_proj_world = np.linalg.inv(pose.T_world_projector)
@@ -213,7 +221,7 @@ def scan_world(
     body_names: dict[int, str],
     robot_body: int,
     config: ScannerConfig,
-    anchor_world_m: np.ndarray,
+    anchor_world_m: npt.NDArray[np.float64],
     rng: np.random.Generator | None = None,
 ) -> Scan:
     """Scans a pybullet world.
@@ -285,7 +293,11 @@ def scan_world(
 
 
 def noise_scan(
-    n_points: int, lo_m: np.ndarray, hi_m: np.ndarray, pose: ScannerPose, seed: int = 0
+    n_points: int,
+    lo_m: npt.NDArray[np.float64],
+    hi_m: npt.NDArray[np.float64],
+    pose: ScannerPose,
+    seed: int = 0,
 ) -> Scan:
     """A scan of nothing but noise: points uniform in a box (for tests and bad-input checks)."""
     if n_points < 0 or not math.isfinite(float(np.sum(hi_m) - np.sum(lo_m))):

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from scene.config import SceneConfig
 from scene.reconstruction import Reconstruction, reconstruct
@@ -16,7 +18,9 @@ from scene.world import PhysicsWorld
 _WORKSPACE_HEIGHT_M = 0.4
 
 
-def workspace_box(world: PhysicsWorld, margin_m: float) -> tuple[np.ndarray, np.ndarray]:
+def workspace_box(
+    world: PhysicsWorld, margin_m: float
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """The crop box: the table's top footprint and what stands on it, grown by `margin_m`."""
     table = world.objects["table"]
     c, h = np.asarray(table.center_m), np.asarray(table.half_extents_m)
@@ -95,7 +99,7 @@ class SurfaceError:
 def surface_error(
     rec: Reconstruction,
     truth: SurfaceIndex,
-    seen_truth_m: np.ndarray,
+    seen_truth_m: npt.NDArray[np.float64],
     samples: int = 20000,
     seed: int = 0,
 ) -> SurfaceError:
@@ -123,7 +127,9 @@ def surface_error(
     )
 
 
-def _sample_mesh(vertices: np.ndarray, triangles: np.ndarray, n: int, seed: int) -> np.ndarray:
+def _sample_mesh(
+    vertices: npt.NDArray[np.float64], triangles: npt.NDArray[np.integer[Any]], n: int, seed: int
+) -> npt.NDArray[np.float64]:
     """`n` points uniform over the mesh's area."""
     rng = np.random.default_rng(seed)
     a, b, c = (vertices[triangles[:, i]] for i in range(3))

@@ -16,8 +16,10 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import open3d as o3d
 import trimesh
 
@@ -40,9 +42,9 @@ class SurfaceIndex:
 
     def __init__(
         self,
-        vertices_m: np.ndarray,
-        triangles: np.ndarray,
-        triangle_labels: np.ndarray,
+        vertices_m: npt.NDArray[np.float64],
+        triangles: npt.NDArray[np.integer[Any]],
+        triangle_labels: npt.NDArray[np.integer[Any]],
         label_names: Sequence[str],
         source: str = "mesh",
     ) -> None:
@@ -77,7 +79,9 @@ class SurfaceIndex:
         self._query_tensor = o3d.core.Tensor.from_numpy(self._query)
         self.closest(vertices[0].astype(float))  # builds the BVH now, not on the first tick
 
-    def closest(self, point_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
+    def closest(
+        self, point_m: npt.NDArray[np.float64]
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], str]:
         """The closest surface point to `point_m` (3,): (point (3,), face normal (3,), label)."""
         x, y, z = (float(v) for v in point_m)
         cx, cy, cz, nx, ny, nz, label = self.closest_xyz(x, y, z)
@@ -95,7 +99,7 @@ class SurfaceIndex:
         nx, ny, nz = r["primitive_normals"].numpy()[0].tolist()
         return cx, cy, cz, nx, ny, nz, self._triangle_names[int(r["primitive_ids"].numpy()[0])]
 
-    def distances(self, points_m: np.ndarray) -> np.ndarray:
+    def distances(self, points_m: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """(N,) unsigned distances of (N, 3) points to the surface (batched, for evaluation)."""
         pts = o3d.core.Tensor(  # type: ignore[call-overload]  # dtype, device default (stub)
             np.ascontiguousarray(points_m, dtype=np.float32).reshape(-1, 3)
@@ -105,7 +109,12 @@ class SurfaceIndex:
 
 def box_mesh(
     boxes: Iterable[tuple],
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[str, ...]]:
+) -> tuple[
+    npt.NDArray[np.float64],
+    npt.NDArray[np.integer[Any]],
+    npt.NDArray[np.integer[Any]],
+    tuple[str, ...],
+]:
     """Triangle meshes of boxes and cylinders, faces wound outward.
 
     Args:
@@ -146,7 +155,7 @@ def box_mesh(
     )
 
 
-def _zeros3() -> np.ndarray:
+def _zeros3() -> npt.NDArray[np.float64]:
     return np.zeros(3)
 
 
@@ -166,11 +175,11 @@ class ProxyState:
     """
 
     in_contact: bool = False
-    proxy_m: np.ndarray = field(default_factory=_zeros3)
-    point_m: np.ndarray = field(default_factory=_zeros3)
-    normal: np.ndarray = field(default_factory=_zeros3)
+    proxy_m: npt.NDArray[np.float64] = field(default_factory=_zeros3)
+    point_m: npt.NDArray[np.float64] = field(default_factory=_zeros3)
+    normal: npt.NDArray[np.float64] = field(default_factory=_zeros3)
     body: str = ""
-    query_m: np.ndarray = field(default_factory=_zeros3)
+    query_m: npt.NDArray[np.float64] = field(default_factory=_zeros3)
     query_dist_m: float = -1.0
     queries: int = 0
     skipped: int = 0
@@ -194,7 +203,7 @@ def proxy_reset_cache(state: ProxyState) -> ProxyState:
 def proxy_step(
     index: SurfaceIndex,
     state: ProxyState,
-    goal_m: np.ndarray,
+    goal_m: npt.NDArray[np.float64],
     radius_m: float,
     skin_m: float = 0.0,
     margin_m: float = 0.002,
