@@ -5,7 +5,9 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -82,3 +84,65 @@ def test_help_explains_the_commands() -> None:
     proc = _run("bench", "--help")
     assert proc.returncode == 0
     assert "period error" in proc.stdout and "--json" in proc.stdout
+
+
+def test_each_experiment_and_dataset_has_its_runner_and_its_modules_table() -> None:
+    """The registries are the only lists of names; every table resolves in its own module."""
+    import importlib
+
+    from web import cli
+
+    assert tuple(cli._EXPERIMENTS) == cli.EXPERIMENTS and tuple(cli._DATASETS) == cli.DATASETS
+    tables = [e.table for e in cli._EXPERIMENTS.values()]
+    tables += [table for _, table in cli._DATASETS.values()]
+    for table in tables:
+        assert table.module.startswith("teleop.experiments."), table
+        assert callable(getattr(importlib.import_module(table.module), table.name)), table
+
+
+def test_the_experiment_names_and_seed002_help_follow_the_experiments_own_lists() -> None:
+    from teleop.experiments.seed001 import SURFACES
+    from teleop.experiments.seed002_sim import MATERIALS, PATHS
+    from web import cli
+
+    assert [n for n in cli.EXPERIMENTS if n.startswith("seed001-")] == [
+        f"seed001-{s}" for s in SURFACES
+    ]
+    sub = next(a for a in cli._parser()._actions if a.dest == "command")
+    for command in ("experiment", "dataset"):
+        helps = {a.dest: a.help for a in sub.choices[command]._actions}
+        assert " ".join(MATERIALS) in helps["materials"]
+        assert " ".join(PATHS) in helps["paths"]
+
+
+def test_experiment_prints_its_modules_table_or_its_json(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    """The command prints what the experiment's own `format_table` makes of its result."""
+    from teleop.experiments.impact import format_table
+    from web import cli
+
+    case = {
+        "speed_m_s": 0.1,
+        "ramp": True,
+        "lowpass": False,
+        "passivity": True,
+        "peak_feedback_n": 3.25,
+        "settle_s": None,
+        "energy_injected_j": 1.5e-3,
+        "penetration_mm": 0.125,
+    }
+    result = {"robot": "panda", "force_scale": 0.5, "cases": [case], "files": {"png": "x.png"}}
+    seen = []
+
+    def run(args: Any, out: Path, progress: Any) -> dict[str, Any]:
+        seen.append(out)
+        return result
+
+    fake = replace(cli._EXPERIMENTS["impact"], run=run)
+    monkeypatch.setattr(cli, "_EXPERIMENTS", {"impact": fake})
+    assert cli.main(["experiment", "impact", "--out", str(tmp_path)]) == 0
+    assert capsys.readouterr().out == format_table(result) + "\n"
+    assert "wrote x.png" in format_table(result) and seen == [tmp_path / "impact"]
+    assert cli.main(["experiment", "impact", "--out", str(tmp_path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == result

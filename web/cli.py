@@ -1,29 +1,25 @@
-"""The `telehaptics` command: the composition root. Headless subcommands call into `teleop/`."""
+"""The `telehaptics` command, the composition root: it parses the command line and dispatches.
+
+Each experiment module owns its runner and its result table (`format_table` and the like), the
+record and bench modules theirs; here each command, experiment and dataset is one registry entry
+that maps the options onto them.
+"""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib
 import json
 import sys
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import replace
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 from scene.errors import RobotFileError, UnknownRobotError
 from scene.robots import ROBOT_NAMES, robot_spec
-
-EXPERIMENTS = (
-    "impact",
-    "seed001-inclined",
-    "seed001-curved",
-    "seed000-single-point",
-    "seed000-continuous",
-    "seed000-palpation",
-    "seed002",
-)
-DATASETS = ("seed002",)
 
 # Bad input of every kind (names, numbers, files) reaches the user as one line, never a trace.
 _EXPECTED_ERRORS = (UnknownRobotError, RobotFileError, ValueError, OSError)
@@ -325,16 +321,26 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _bench(args: argparse.Namespace) -> dict[str, Any]:
-    from teleop.bench.loop import run_bench
+Progress = Callable[[int, int], None]
+Result = dict[str, Any]
+Table = Callable[[Result], str]
 
-    robot_spec(args.robot)  # fail fast with the list of robots
-    with _progress("paced 1 kHz", "tick") as progress:
-        return run_bench(args.robot, args.steps, args.seconds, args.fifo, progress)
+
+@dataclass(frozen=True)
+class _Lazy:
+    """`module.name`, imported at its first call (the experiments' imports are heavy:
+    `telehaptics serve` and `--help` must not pay for them)."""
+
+    module: str
+    name: str
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        """Calls the function."""
+        return getattr(importlib.import_module(self.module), self.name)(*args, **kwargs)
 
 
 @contextlib.contextmanager
-def _progress(desc: str, unit: str) -> Iterator[Callable[[int, int], None]]:
+def _progress(desc: str, unit: str) -> Iterator[Progress]:
     """A tqdm bar on stderr (hidden when stderr is not a terminal); yields its (done, total)
     hook and closes the bar however the run ends."""
     from tqdm import tqdm
@@ -351,39 +357,48 @@ def _progress(desc: str, unit: str) -> Iterator[Callable[[int, int], None]]:
         bar.close()
 
 
-def _run_impact(args: argparse.Namespace, out: Path, progress: Callable) -> dict[str, Any]:
+# -- experiments: each module owns its runner and its table; these map the options onto them ----
+
+
+def _run_impact(args: argparse.Namespace, out: Path, progress: Progress) -> Result:
+    """`experiment impact`."""
     from teleop.experiments.impact import SPEEDS_M_S, run_impact
 
     speeds = tuple(args.speeds) if args.speeds else SPEEDS_M_S
     return run_impact(args.robot, speeds, out, progress)
 
 
-def _run_seed001(args: argparse.Namespace, out: Path, progress: Callable) -> dict[str, Any]:
+def _run_seed001(args: argparse.Namespace, out: Path, progress: Progress) -> Result:
+    """`experiment seed001-inclined` and `seed001-curved` (the surface is the name's tail)."""
     from teleop.experiments.seed001 import Seed001Case, run_seed001
 
     case = Seed001Case(args.name.split("-", 1)[1], args.length, robot=args.robot)
     return run_seed001(case, out, progress)
 
 
-def _run_single_point(args: argparse.Namespace, out: Path, progress: Callable) -> dict[str, Any]:
+def _run_single_point(args: argparse.Namespace, out: Path, progress: Progress) -> Result:
+    """`experiment seed000-single-point`."""
     from teleop.experiments.seed000 import run_single_point
 
     return run_single_point(args.robot, hold_s=args.hold, out_dir=out, progress=progress)
 
 
-def _run_continuous(args: argparse.Namespace, out: Path, progress: Callable) -> dict[str, Any]:
+def _run_continuous(args: argparse.Namespace, out: Path, progress: Progress) -> Result:
+    """`experiment seed000-continuous`."""
     from teleop.experiments.seed000 import run_continuous
 
     return run_continuous(args.robot, runs=args.runs, out_dir=out, progress=progress)
 
 
-def _run_palpation(args: argparse.Namespace, out: Path, progress: Callable) -> dict[str, Any]:
+def _run_palpation(args: argparse.Namespace, out: Path, progress: Progress) -> Result:
+    """`experiment seed000-palpation` (no progress: one continuous run)."""
     from teleop.experiments.seed000 import run_palpation
 
     return run_palpation(args.robot, out_dir=out)
 
 
 def _seed002_spec(args: argparse.Namespace, **kw: Any) -> Any:
+    """The seed002 dataset's `DatasetSpec` from the options, checked before anything runs."""
     from teleop.experiments.seed002_dataset import DatasetSpec
 
     if args.workers is not None and args.workers < 1:
@@ -401,7 +416,8 @@ def _seed002_spec(args: argparse.Namespace, **kw: Any) -> Any:
     return spec
 
 
-def _run_seed002(args: argparse.Namespace, out: Path, progress: Callable) -> dict[str, Any]:
+def _run_seed002(args: argparse.Namespace, out: Path, progress: Progress) -> Result:
+    """`experiment seed002` (paper 002's Panda only)."""
     from teleop.experiments.seed002 import run_seed002
 
     if args.robot != "panda":
@@ -416,210 +432,161 @@ def _run_seed002(args: argparse.Namespace, out: Path, progress: Callable) -> dic
     )
 
 
-def _dataset(args: argparse.Namespace) -> dict[str, Any]:
-    from teleop.experiments.seed002_dataset import write_dataset
+@dataclass(frozen=True)
+class _Experiment:
+    """One `telehaptics experiment NAME`.
 
-    if args.name not in DATASETS:
-        raise ValueError(f"unknown dataset {args.name!r}; available: {', '.join(DATASETS)}")
+    Attributes:
+        unit: the progress bar's unit.
+        run: (options, output folder, progress hook) -> the result (the --json object).
+        table: the result -> the table printed without --json (the experiment module's own).
+    """
+
+    unit: str
+    run: Callable[[argparse.Namespace, Path, Progress], Result]
+    table: Table
+
+
+_SEED000 = "teleop.experiments.seed000"
+_SEED001_TABLE = _Lazy("teleop.experiments.seed001", "format_table")
+# The experiments, in the order the help lists them: the one list that names them.
+_EXPERIMENTS: Mapping[str, _Experiment] = MappingProxyType(
+    {
+        "impact": _Experiment(
+            "case", _run_impact, _Lazy("teleop.experiments.impact", "format_table")
+        ),
+        "seed001-inclined": _Experiment("tick", _run_seed001, _SEED001_TABLE),
+        "seed001-curved": _Experiment("tick", _run_seed001, _SEED001_TABLE),
+        "seed000-single-point": _Experiment(
+            "material", _run_single_point, _Lazy(_SEED000, "format_single_point_table")
+        ),
+        "seed000-continuous": _Experiment(
+            "run", _run_continuous, _Lazy(_SEED000, "format_continuous_table")
+        ),
+        "seed000-palpation": _Experiment(
+            "phase", _run_palpation, _Lazy(_SEED000, "format_palpation_table")
+        ),
+        "seed002": _Experiment(
+            "step", _run_seed002, _Lazy("teleop.experiments.seed002", "format_table")
+        ),
+    }
+)
+EXPERIMENTS: tuple[str, ...] = tuple(_EXPERIMENTS)
+
+
+def _experiment(args: argparse.Namespace) -> tuple[Result, Table]:
+    """`telehaptics experiment NAME`: runs it into OUT/NAME."""
+    experiment = _EXPERIMENTS.get(args.name)
+    if experiment is None:
+        raise ValueError(f"unknown experiment {args.name!r}; available: {', '.join(EXPERIMENTS)}")
+    robot_spec(args.robot)
+    with _progress(f"experiment {args.name}", experiment.unit) as progress:
+        result = experiment.run(args, Path(args.out) / args.name, progress)
+    return result, experiment.table
+
+
+# -- datasets ----------------------------------------------------------------------------------
+
+
+def _dataset_seed002(args: argparse.Namespace) -> Result:
+    """`dataset seed002`: generates and writes it, with a progress bar per run."""
+    from teleop.experiments.seed002_dataset import dataset_summary, write_dataset
+
     spec = _seed002_spec(args, repeats=args.repeats)
     runs = spec.runs()
     out = Path(args.out)
     with _progress(f"dataset {args.name}", "run") as progress:
         meta = write_dataset(out, spec, lambda i: progress(i + 1, len(runs)), args.workers)
-    return {
-        "dataset": args.name,
-        "path": str(out / "seed002.parquet"),
-        "metadata": str(out / "dataset.json"),
-        "rows": meta["rows"],
-        "runs": len(meta["runs"]),
-        "rate_hz": meta["rate_hz"],
-        "columns": list(meta["columns"]),
+    return dataset_summary(args.name, out, meta)
+
+
+# The datasets: name -> (options -> the result, the result -> its table).
+_DATASETS: Mapping[str, tuple[Callable[[argparse.Namespace], Result], Table]] = MappingProxyType(
+    {
+        "seed002": (
+            _dataset_seed002,
+            _Lazy("teleop.experiments.seed002_dataset", "format_dataset_table"),
+        ),
     }
+)
+DATASETS: tuple[str, ...] = tuple(_DATASETS)
 
 
-def _dataset_table(r: dict[str, Any]) -> str:
-    return (
-        f"dataset {r['dataset']}: {r['runs']} runs, {r['rows']} rows at {r['rate_hz']:g} Hz, "
-        f"{len(r['columns'])} columns\n  wrote {r['path']}\n  wrote {r['metadata']}"
-    )
+def _dataset(args: argparse.Namespace) -> tuple[Result, Table]:
+    """`telehaptics dataset NAME --out DIR`."""
+    if args.name not in _DATASETS:
+        raise ValueError(f"unknown dataset {args.name!r}; available: {', '.join(DATASETS)}")
+    run, table = _DATASETS[args.name]
+    return run(args), table
 
 
-def _seed002_table(r: dict[str, Any]) -> str:
-    t = r["tracking_error_cm"]
-    lines = [
-        f"experiment seed002: {r['dataset']['runs']} runs, {r['dataset']['rows']} samples, "
-        f"windows of {r['windows']['length_s']:g} s",
-        f"  {'feature set':<12}{'random 70/30':>14}{'held-out paths':>16}{'AUC held-out':>14}",
-    ]
-    for name, fs in r["feature_sets"].items():
-        lines.append(
-            f"  {name:<12}{100 * fs['accuracy_random_split']:13.1f}%"
-            f"{100 * fs['accuracy_heldout_runs']:15.1f}%{fs['roc_auc_heldout_runs']:14.4f}"
-        )
-    lines.append(f"  002 reports {100 * r['paper']['accuracy_random_split']:.0f} % (random split)")
-    lines.append(f"  per class, held-out paths ({r['feature_set']} features):")
-    for c, s in r["per_class"].items():
-        lines.append(f"    {c:<10} P {s['precision']:.3f}  R {s['recall']:.3f}  F1 {s['f1']:.3f}")
-    lines.append(
-        f"  tracking error (largest per axis): nominal {t['nominal']:.2f} cm (002: < 1.5), "
-        f"50 N {t['perturbed']:.2f} cm (002: ~3)"
-    )
-    live = r["live_sessions"]
-    lines.append(
-        f"  live model in pybullet sessions: {100 * live['accuracy']:.1f} % of "
-        f"{live['predictions']} predictions; latency p50 {live['latency_ms']['p50']:.2f} ms, "
-        f"p99 {live['latency_ms']['p99']:.2f} ms"
-    )
-    lines.append(f"  live model: {r['model']}")
-    lines += [f"  wrote {p}" for p in r["plots"]]
-    return "\n".join(lines)
+# -- the other headless commands ---------------------------------------------------------------
 
 
-# Experiment name -> (progress unit, runner(args, output folder, progress hook)).
-_EXPERIMENT_RUNNERS: dict[str, tuple[str, Callable]] = {
-    "impact": ("case", _run_impact),
-    "seed001-inclined": ("tick", _run_seed001),
-    "seed001-curved": ("tick", _run_seed001),
-    "seed000-single-point": ("material", _run_single_point),
-    "seed000-continuous": ("run", _run_continuous),
-    "seed000-palpation": ("phase", _run_palpation),
-    "seed002": ("step", _run_seed002),
-}
+def _bench(args: argparse.Namespace) -> tuple[Result, Table]:
+    """`telehaptics bench` and its --ui, --scan and --filters variants."""
+    robot_spec(args.robot)  # fail fast with the list of robots
+    if args.ui:
+        from web.bench_ui import run_ui_bench, ui_table
+
+        return run_ui_bench(args.robot, args.seconds, fifo=True), ui_table
+    if args.scan:
+        from teleop.bench.scan import run_scan_bench, scan_table
+
+        with _progress("scan bench", "part") as progress:
+            result = run_scan_bench(args.robot, args.repeats, args.steps * 2, progress)
+        return result, scan_table
+    if args.filters:
+        from teleop.bench.filters import filter_table, run_filter_bench
+
+        return run_filter_bench(args.robot), filter_table
+    from teleop.bench.loop import bench_table, run_bench
+
+    with _progress("paced 1 kHz", "tick") as progress:
+        result = run_bench(args.robot, args.steps, args.seconds, args.fifo, progress)
+    return result, bench_table
 
 
-def _experiment(args: argparse.Namespace) -> dict[str, Any]:
-    if args.name not in EXPERIMENTS:
-        raise ValueError(f"unknown experiment {args.name!r}; available: {', '.join(EXPERIMENTS)}")
+def _soak(args: argparse.Namespace) -> tuple[Result, Table]:
+    """`telehaptics soak`."""
+    from web.soak import run_soak, soak_table
+
     robot_spec(args.robot)
-    unit, runner = _EXPERIMENT_RUNNERS[args.name]
-    with _progress(f"experiment {args.name}", unit) as progress:
-        return runner(args, Path(args.out) / args.name, progress)
+    return run_soak(args.minutes, args.robot, scan_worker=args.scan_worker), soak_table
 
 
-def _experiment_table(result: dict[str, Any]) -> str:
-    if result.get("experiment") == "seed002":
-        return _seed002_table(result)
-    if "force_estimation_rmse_n" in result:
-        return _seed001_table(result)
-    if result.get("experiment") == "seed000-single-point":
-        return _seed000_table(result)
-    if result.get("experiment") == "seed000-continuous":
-        return _continuous_table(result)
-    if result.get("experiment") == "seed000-palpation":
-        rows = [f"experiment seed000-palpation: {result['robot']}, {result['press_force_n']:g} N"]
-        for ph in result["phases"]:
-            rows.append(
-                f"  {ph['start_s']:5.1f}-{ph['end_s']:5.1f} s {ph['material']:<20} k sim "
-                f"{ph['simulated_stiffness_n_per_m']:7.0f}  est {ph['estimate_n_per_m']:7.0f} N/m"
-                f"  ({100 * ph['relative_error']:.1f} %, within 20 % after {ph['settle_s']:.3f} s)"
-            )
-        rows.append(f"  the estimate follows every change: {result['follows']}")
-        rows += [f"  wrote {path}" for path in result["plots"]]
-        return "\n".join(rows)
-    rows = [
-        f"experiment impact: {result['robot']}, force scale {result['force_scale']}",
-        f"{'speed':>6} {'ramp':>5} {'lowp':>5} {'pass':>5} {'peak N':>8} {'settle s':>9} "
-        f"{'E_inj mJ':>9} {'pen mm':>7}",
-    ]
-    for c in result["cases"]:
-        settle = "-" if c["settle_s"] is None else f"{c['settle_s']:.3f}"
-        rows.append(
-            f"{c['speed_m_s']:>6} {c['ramp']!s:>5} {c['lowpass']!s:>5} {c['passivity']!s:>5} "
-            f"{c['peak_feedback_n']:8.3f} {settle:>9} {1e3 * c['energy_injected_j']:9.3f} "
-            f"{c['penetration_mm']:7.4f}"
-        )
-    files = result.get("files", {})
-    rows += [f"wrote {path}" for path in files.values()]
-    return "\n".join(rows)
+def _run(args: argparse.Namespace) -> tuple[Result, Table]:
+    """`telehaptics run SCRIPT`."""
+    from teleop.record.scripted import load_script, run_script, run_table
+
+    script = load_script(args.script)
+    if args.surface_model:
+        script = replace(script, config=_with_recognition(script.config, args.surface_model))
+    return run_script(script, Path(args.record) if args.record else None), run_table
 
 
-def _seed001_table(r: dict[str, Any]) -> str:
-    paper = r["paper"]
-    lines = [
-        f"experiment {r['experiment']}: {r['robot']}, {r['duration_s']:.0f} s simulated, "
-        f"F_d {r['desired_force_n']:g} N",
-        f"  {'':<28}{'ours':>9}{'paper':>9}",
-        f"  {'force estimation RMSE (N)':<28}{r['force_estimation_rmse_n']:9.3f}"
-        f"{paper['force_estimation_rmse_n']:9.3f}",
-        f"  {'force control RMSE (N)':<28}{r['force_control_rmse_n']:9.3f}"
-        f"{paper['force_control_rmse_n']:9.3f}",
-        f"  true force against F_d: RMSE {r['force_control_rmse_true_n']:.3f} N; normal error "
-        f"median {r['normal_error_deg']['median']:.2f} deg, p95 {r['normal_error_deg']['p95']:.2f}",
-    ]
-    lines += [f"  wrote {path}" for path in r.get("files", {}).values()]
-    return "\n".join(lines)
+def _replay(args: argparse.Namespace) -> tuple[Result, Table]:
+    """`telehaptics replay FILE`."""
+    from teleop.record.scripted import replay_file, replay_table
+
+    if not args.tolerance >= 0:
+        raise ValueError(f"replay: --tolerance must be >= 0, got {args.tolerance}")
+    return replay_file(args.file, args.tolerance), replay_table
 
 
-def _seed000_table(r: dict[str, Any]) -> str:
-    lines = [
-        f"experiment seed000-single-point: {r['robot']}, hold {r['hold_s']:g} s at "
-        f"{r['desired_force_n']:g} N",
-        f"  {'material':<12}{'E (MPa)':>10}{'k est (N/m)':>14}{'+-':>9}{'k sim (N/m)':>13}"
-        f"{'err':>7}{'conv s':>8}{'F med N':>9}",
-    ]
-    for row in r["materials"]:
-        sim = row["simulated_stiffness_n_per_m"]
-        err = row["relative_error"]
-        lines.append(
-            f"  {row['material']:<12}{row['youngs_modulus_pa'] / 1e6:>10.3g}"
-            f"{row['stiffness_n_per_m']:>14.0f}{row['stiffness_std_n_per_m']:>9.0f}"
-            f"{'rigid' if sim is None else f'{sim:.0f}':>13}"
-            f"{'-' if err is None else f'{100 * err:.1f}%':>7}{row['converged_s']:>8.2f}"
-            f"{row['force_n']['median']:>9.2f}"
-        )
-    lines.append(f"  ordered by stiffness as by modulus: {r['ordered']}")
-    lines += [f"  wrote {path}" for path in r.get("plots", [])]
-    return "\n".join(lines)
-
-
-def _continuous_table(r: dict[str, Any]) -> str:
-    paper = {(p["method"], p["material"], p["f_des_n"]): p for p in r["paper_table3"]}
-    lines = [
-        f"experiment seed000-continuous: {r['robot']}, {r['runs']} runs each, crossing at "
-        f"{r['speed_m_s'] * 100:g} cm/s; median +- SD (paper's, S1-S4 average)",
-    ]
-    for row in r["table3"]:
-        ref = paper.get((row["method"], row["material"], row["f_des_n"]))
-        theirs = "" if ref is None else f"   ({ref['median_n']:.2f} +- {ref['sd_n']:.2f})"
-        lines.append(
-            f"  {row['method']:<5} {row['f_des_n']:4.0f} N {row['material']:<11}"
-            f"{row['median_n']:7.2f} +- {row['sd_n']:5.2f}{theirs}"
-        )
-    for key in ("max_fluctuation_n", "max_impact_n", "avg_force_error_n"):
-        lines.append(f"  {key}: " + ", ".join(f"{m} {v:.2f}" for m, v in r[key].items()))
-    if "max_impact_reduction" in r:
-        lines.append(
-            f"  MPC against the better baseline: peak force {100 * r['max_impact_reduction']:.0f}"
-            f" % lower (paper 50 %), mean force error {100 * r['avg_force_error_reduction']:.0f}"
-            " % lower (paper 42 %)"
-        )
-    lines += [f"  wrote {path}" for path in r.get("plots", [])]
-    return "\n".join(lines)
-
-
-def _run_table(r: dict[str, Any]) -> str:
-    lines = [
-        f"ran {r['script']!r} on the {r['robot']}: {r['steps']} steps in {r['wall_s']:.2f} s",
-        f"  in contact {100 * r['contact_share']:.0f} %, max normal force "
-        f"{r['max_normal_force_n']:.2f} N, rejected targets {r['rejected_targets']}",
-    ]
-    if r["record"]:
-        lines.append(f"  recorded to {r['record']}")
-    return "\n".join(lines)
-
-
-def _replay_table(r: dict[str, Any]) -> str:
-    lines = [
-        f"replay {r['file']}: {r['steps']} steps" + (" (truncated file)" if r["truncated"] else "")
-    ]
-    for name, d in r["deviation"].items():
-        lines.append(f"  {name:<18} max {d['max']:.3e}   rms {d['rms']:.3e}")
-    verdict = "OK" if r["ok"] else "DEVIATES"
-    lines.append(
-        f"  {verdict} (tolerance {r['tolerance']:g}); "
-        f"{'same' if r['same_packages'] else 'different'} package versions as recorded"
-    )
-    return "\n".join(lines)
+# The headless commands: name -> (options -> (result, its table)).
+_COMMANDS: Mapping[str, Callable[[argparse.Namespace], tuple[Result, Table]]] = MappingProxyType(
+    {
+        "bench": _bench,
+        "experiment": _experiment,
+        "dataset": _dataset,
+        "soak": _soak,
+        "run": _run,
+        "replay": _replay,
+    }
+)
+# Commands whose result says whether it passed: exit status 1 when it did not.
+_CHECKS = ("replay", "soak")
 
 
 def _with_recognition(config: Any, model_path: str) -> Any:
@@ -710,55 +677,9 @@ def _main(args: argparse.Namespace, out: Any) -> int:
             print(f"telehaptics serve: error: {err}", file=sys.stderr)
             return 2
     try:
-        if args.command == "bench" and args.ui:
-            from web.bench_ui import run_ui_bench, ui_table
-
-            robot_spec(args.robot)
-            result, table = run_ui_bench(args.robot, args.seconds, fifo=True), ui_table
-        elif args.command == "bench" and args.scan:
-            from teleop.bench.scan import run_scan_bench, scan_table
-
-            robot_spec(args.robot)
-            with _progress("scan bench", "part") as progress:
-                result = run_scan_bench(args.robot, args.repeats, args.steps * 2, progress)
-            table = scan_table
-        elif args.command == "bench" and args.filters:
-            from teleop.bench.filters import filter_table, run_filter_bench
-
-            robot_spec(args.robot)
-            result, table = run_filter_bench(args.robot), filter_table
-        elif args.command == "bench":
-            from teleop.bench.loop import bench_table
-
-            result, table = _bench(args), bench_table
-        elif args.command == "experiment":
-            result, table = _experiment(args), _experiment_table
-        elif args.command == "soak":
-            from web.soak import run_soak, soak_table
-
-            robot_spec(args.robot)
-            result = run_soak(args.minutes, args.robot, scan_worker=args.scan_worker)
-            table = soak_table
-        elif args.command == "dataset":
-            result, table = _dataset(args), _dataset_table
-        elif args.command == "run":
-            from teleop.record.scripted import load_script, run_script
-
-            script = load_script(args.script)
-            if args.surface_model:
-                script = replace(
-                    script, config=_with_recognition(script.config, args.surface_model)
-                )
-            result = run_script(script, Path(args.record) if args.record else None)
-            table = _run_table
-        else:
-            from teleop.record.scripted import replay_file
-
-            if not args.tolerance >= 0:
-                raise ValueError(f"replay: --tolerance must be >= 0, got {args.tolerance}")
-            result, table = replay_file(args.file, args.tolerance), _replay_table
+        result, table = _COMMANDS[args.command](args)
         print(json.dumps(result) if args.json else table(result), file=out)
-        if args.command in ("replay", "soak") and not result["ok"]:
+        if args.command in _CHECKS and not result["ok"]:
             return 1
     except _EXPECTED_ERRORS as err:
         if args.json:

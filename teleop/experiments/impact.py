@@ -148,6 +148,32 @@ def run_impact(
     return result
 
 
+def format_table(result: dict[str, Any]) -> str:
+    """The experiment's table as the `telehaptics experiment impact` command prints it.
+
+    Args:
+        result: what `run_impact` returned (or its JSON read back).
+
+    Returns:
+        The table, one line per case, then the files written.
+    """
+    rows = [
+        f"experiment impact: {result['robot']}, force scale {result['force_scale']}",
+        f"{'speed':>6} {'ramp':>5} {'lowp':>5} {'pass':>5} {'peak N':>8} {'settle s':>9} "
+        f"{'E_inj mJ':>9} {'pen mm':>7}",
+    ]
+    for c in result["cases"]:
+        settle = "-" if c["settle_s"] is None else f"{c['settle_s']:.3f}"
+        rows.append(
+            f"{c['speed_m_s']:>6} {c['ramp']!s:>5} {c['lowpass']!s:>5} {c['passivity']!s:>5} "
+            f"{c['peak_feedback_n']:8.3f} {settle:>9} {1e3 * c['energy_injected_j']:9.3f} "
+            f"{c['penetration_mm']:7.4f}"
+        )
+    files = result.get("files", {})
+    rows += [f"wrote {path}" for path in files.values()]
+    return "\n".join(rows)
+
+
 def _write(
     result: dict[str, Any],
     traces: dict[tuple, ImpactTrace],

@@ -214,6 +214,36 @@ def run_single_point(
     return result
 
 
+def format_single_point_table(r: dict[str, Any]) -> str:
+    """The table `telehaptics experiment seed000-single-point` prints.
+
+    Args:
+        r: what `run_single_point` returned (or its JSON read back).
+
+    Returns:
+        The table, one line per material, then the plots written.
+    """
+    lines = [
+        f"experiment seed000-single-point: {r['robot']}, hold {r['hold_s']:g} s at "
+        f"{r['desired_force_n']:g} N",
+        f"  {'material':<12}{'E (MPa)':>10}{'k est (N/m)':>14}{'+-':>9}{'k sim (N/m)':>13}"
+        f"{'err':>7}{'conv s':>8}{'F med N':>9}",
+    ]
+    for row in r["materials"]:
+        sim = row["simulated_stiffness_n_per_m"]
+        err = row["relative_error"]
+        lines.append(
+            f"  {row['material']:<12}{row['youngs_modulus_pa'] / 1e6:>10.3g}"
+            f"{row['stiffness_n_per_m']:>14.0f}{row['stiffness_std_n_per_m']:>9.0f}"
+            f"{'rigid' if sim is None else f'{sim:.0f}':>13}"
+            f"{'-' if err is None else f'{100 * err:.1f}%':>7}{row['converged_s']:>8.2f}"
+            f"{row['force_n']['median']:>9.2f}"
+        )
+    lines.append(f"  ordered by stiffness as by modulus: {r['ordered']}")
+    lines += [f"  wrote {path}" for path in r.get("plots", [])]
+    return "\n".join(lines)
+
+
 def _plot(runs: list[dict[str, Any]], out_dir: Path) -> str:
     """000 Fig 5: each material's stiffness estimate over time, +- one sigma."""
     import matplotlib
@@ -331,6 +361,27 @@ def run_palpation(
         result["plots"] = [str(png)]
         (out_dir / "seed000-palpation.json").write_text(json.dumps(result, indent=2) + "\n")
     return result
+
+
+def format_palpation_table(result: dict[str, Any]) -> str:
+    """The table `telehaptics experiment seed000-palpation` prints.
+
+    Args:
+        result: what `run_palpation` returned (or its JSON read back).
+
+    Returns:
+        The table, one line per phase, then the plots written.
+    """
+    rows = [f"experiment seed000-palpation: {result['robot']}, {result['press_force_n']:g} N"]
+    for ph in result["phases"]:
+        rows.append(
+            f"  {ph['start_s']:5.1f}-{ph['end_s']:5.1f} s {ph['material']:<20} k sim "
+            f"{ph['simulated_stiffness_n_per_m']:7.0f}  est {ph['estimate_n_per_m']:7.0f} N/m"
+            f"  ({100 * ph['relative_error']:.1f} %, within 20 % after {ph['settle_s']:.3f} s)"
+        )
+    rows.append(f"  the estimate follows every change: {result['follows']}")
+    rows += [f"  wrote {path}" for path in result["plots"]]
+    return "\n".join(rows)
 
 
 # -- seed000-continuous ------------------------------------------------------------------------
@@ -575,6 +626,39 @@ def run_continuous(
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "seed000-continuous.json").write_text(json.dumps(result, indent=2) + "\n")
     return result
+
+
+def format_continuous_table(r: dict[str, Any]) -> str:
+    """The table `telehaptics experiment seed000-continuous` prints (000's Table 3 beside ours).
+
+    Args:
+        r: what `run_continuous` returned (or its JSON read back).
+
+    Returns:
+        The table, one line per method, force and material, the summaries, the plots written.
+    """
+    paper = {(p["method"], p["material"], p["f_des_n"]): p for p in r["paper_table3"]}
+    lines = [
+        f"experiment seed000-continuous: {r['robot']}, {r['runs']} runs each, crossing at "
+        f"{r['speed_m_s'] * 100:g} cm/s; median +- SD (paper's, S1-S4 average)",
+    ]
+    for row in r["table3"]:
+        ref = paper.get((row["method"], row["material"], row["f_des_n"]))
+        theirs = "" if ref is None else f"   ({ref['median_n']:.2f} +- {ref['sd_n']:.2f})"
+        lines.append(
+            f"  {row['method']:<5} {row['f_des_n']:4.0f} N {row['material']:<11}"
+            f"{row['median_n']:7.2f} +- {row['sd_n']:5.2f}{theirs}"
+        )
+    for key in ("max_fluctuation_n", "max_impact_n", "avg_force_error_n"):
+        lines.append(f"  {key}: " + ", ".join(f"{m} {v:.2f}" for m, v in r[key].items()))
+    if "max_impact_reduction" in r:
+        lines.append(
+            f"  MPC against the better baseline: peak force {100 * r['max_impact_reduction']:.0f}"
+            f" % lower (paper 50 %), mean force error {100 * r['avg_force_error_reduction']:.0f}"
+            " % lower (paper 42 %)"
+        )
+    lines += [f"  wrote {path}" for path in r.get("plots", [])]
+    return "\n".join(lines)
 
 
 def _plot_continuous(traces, methods, forces_n, out_dir: Path) -> str:

@@ -172,6 +172,31 @@ def run_seed001(
     return result
 
 
+def format_table(r: dict[str, Any]) -> str:
+    """The table `telehaptics experiment seed001-inclined` (or `-curved`) prints.
+
+    Args:
+        r: what `run_seed001` returned (or its JSON read back).
+
+    Returns:
+        Ours beside 001's RMSEs, the true-force and normal errors, the files written.
+    """
+    paper = r["paper"]
+    lines = [
+        f"experiment {r['experiment']}: {r['robot']}, {r['duration_s']:.0f} s simulated, "
+        f"F_d {r['desired_force_n']:g} N",
+        f"  {'':<28}{'ours':>9}{'paper':>9}",
+        f"  {'force estimation RMSE (N)':<28}{r['force_estimation_rmse_n']:9.3f}"
+        f"{paper['force_estimation_rmse_n']:9.3f}",
+        f"  {'force control RMSE (N)':<28}{r['force_control_rmse_n']:9.3f}"
+        f"{paper['force_control_rmse_n']:9.3f}",
+        f"  true force against F_d: RMSE {r['force_control_rmse_true_n']:.3f} N; normal error "
+        f"median {r['normal_error_deg']['median']:.2f} deg, p95 {r['normal_error_deg']['p95']:.2f}",
+    ]
+    lines += [f"  wrote {path}" for path in r.get("files", {}).values()]
+    return "\n".join(lines)
+
+
 def tool_z(session: Session, q: np.ndarray) -> np.ndarray:
     """The tool frame's z axis in the world at q."""
     from scene.robots import tool_pose

@@ -365,6 +365,45 @@ def run_seed002(
     return result
 
 
+def format_table(r: dict[str, Any]) -> str:
+    """The table `telehaptics experiment seed002` prints.
+
+    Args:
+        r: what `run_seed002` returned (or its JSON read back).
+
+    Returns:
+        The accuracies per feature set, per class, the tracking errors, the live model, the plots.
+    """
+    t = r["tracking_error_cm"]
+    lines = [
+        f"experiment seed002: {r['dataset']['runs']} runs, {r['dataset']['rows']} samples, "
+        f"windows of {r['windows']['length_s']:g} s",
+        f"  {'feature set':<12}{'random 70/30':>14}{'held-out paths':>16}{'AUC held-out':>14}",
+    ]
+    for name, fs in r["feature_sets"].items():
+        lines.append(
+            f"  {name:<12}{100 * fs['accuracy_random_split']:13.1f}%"
+            f"{100 * fs['accuracy_heldout_runs']:15.1f}%{fs['roc_auc_heldout_runs']:14.4f}"
+        )
+    lines.append(f"  002 reports {100 * r['paper']['accuracy_random_split']:.0f} % (random split)")
+    lines.append(f"  per class, held-out paths ({r['feature_set']} features):")
+    for c, s in r["per_class"].items():
+        lines.append(f"    {c:<10} P {s['precision']:.3f}  R {s['recall']:.3f}  F1 {s['f1']:.3f}")
+    lines.append(
+        f"  tracking error (largest per axis): nominal {t['nominal']:.2f} cm (002: < 1.5), "
+        f"50 N {t['perturbed']:.2f} cm (002: ~3)"
+    )
+    live = r["live_sessions"]
+    lines.append(
+        f"  live model in pybullet sessions: {100 * live['accuracy']:.1f} % of "
+        f"{live['predictions']} predictions; latency p50 {live['latency_ms']['p50']:.2f} ms, "
+        f"p99 {live['latency_ms']['p99']:.2f} ms"
+    )
+    lines.append(f"  live model: {r['model']}")
+    lines += [f"  wrote {p}" for p in r["plots"]]
+    return "\n".join(lines)
+
+
 def _prf(scores: dict[str, Any]) -> dict[str, dict[str, float]]:
     """Per-class precision, recall, F1 (support dropped: the confusion has it)."""
     return {

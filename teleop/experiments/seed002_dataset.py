@@ -265,6 +265,43 @@ def write_dataset(
     return meta
 
 
+def dataset_summary(name: str, out_dir: Path, meta: dict[str, Any]) -> dict[str, Any]:
+    """What `telehaptics dataset` reports (its --json object).
+
+    Args:
+        name: the dataset's name ("seed002").
+        out_dir: where `write_dataset` wrote it.
+        meta: what `write_dataset` returned.
+
+    Returns:
+        The files, the rows, the runs, the rate and the columns.
+    """
+    return {
+        "dataset": name,
+        "path": str(out_dir / DATASET_FILE),
+        "metadata": str(out_dir / META_FILE),
+        "rows": meta["rows"],
+        "runs": len(meta["runs"]),
+        "rate_hz": meta["rate_hz"],
+        "columns": list(meta["columns"]),
+    }
+
+
+def format_dataset_table(r: dict[str, Any]) -> str:
+    """The summary `telehaptics dataset` prints.
+
+    Args:
+        r: what `dataset_summary` returned.
+
+    Returns:
+        One line of counts, then the files written.
+    """
+    return (
+        f"dataset {r['dataset']}: {r['runs']} runs, {r['rows']} rows at {r['rate_hz']:g} Hz, "
+        f"{len(r['columns'])} columns\n  wrote {r['path']}\n  wrote {r['metadata']}"
+    )
+
+
 @dataclass(frozen=True)
 class Dataset:
     """A dataset read back: columns as arrays and its metadata."""

@@ -278,6 +278,25 @@ def run_script(script: Script, record: Path | None = None) -> dict[str, Any]:
     }
 
 
+def run_table(r: dict[str, Any]) -> str:
+    """The summary `telehaptics run` prints.
+
+    Args:
+        r: what `run_script` returned.
+
+    Returns:
+        Two or three lines: steps and time, contact share and peak force, the recording.
+    """
+    lines = [
+        f"ran {r['script']!r} on the {r['robot']}: {r['steps']} steps in {r['wall_s']:.2f} s",
+        f"  in contact {100 * r['contact_share']:.0f} %, max normal force "
+        f"{r['max_normal_force_n']:.2f} N, rejected targets {r['rejected_targets']}",
+    ]
+    if r["record"]:
+        lines.append(f"  recorded to {r['record']}")
+    return "\n".join(lines)
+
+
 class RecordedSource:
     """Replays a recording's raw operator targets tick by tick (a `MasterSource`)."""
 
@@ -343,3 +362,25 @@ def replay(recording: Recording, tolerance: float = 0.0) -> dict[str, Any]:
 def replay_file(path: str | Path, tolerance: float = 0.0) -> dict[str, Any]:
     """Reads, validates and replays a recording file."""
     return replay(read_recording(path), tolerance)
+
+
+def replay_table(r: dict[str, Any]) -> str:
+    """The report `telehaptics replay` prints.
+
+    Args:
+        r: what `replay` or `replay_file` returned.
+
+    Returns:
+        The deviation of each compared output, then the verdict.
+    """
+    lines = [
+        f"replay {r['file']}: {r['steps']} steps" + (" (truncated file)" if r["truncated"] else "")
+    ]
+    for name, d in r["deviation"].items():
+        lines.append(f"  {name:<18} max {d['max']:.3e}   rms {d['rms']:.3e}")
+    verdict = "OK" if r["ok"] else "DEVIATES"
+    lines.append(
+        f"  {verdict} (tolerance {r['tolerance']:g}); "
+        f"{'same' if r['same_packages'] else 'different'} package versions as recorded"
+    )
+    return "\n".join(lines)
