@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 
 def finite(where: str, name: str, value: float) -> float:
@@ -28,7 +29,9 @@ def non_negative(where: str, name: str, value: float) -> float:
     return value
 
 
-def finite_vector(where: str, name: str, value: np.ndarray, size: int = 3) -> np.ndarray:
+def finite_vector(
+    where: str, name: str, value: npt.NDArray[np.float64], size: int = 3
+) -> npt.NDArray[np.float64]:
     """Returns `value` or raises ValueError unless it is a finite vector of `size` entries.
 
     One dot product checks every entry (NaN and inf propagate); it also refuses entries beyond

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
+import numpy.typing as npt
 import pinocchio as pin
 from scipy.linalg.lapack import dposv as _dposv
 
@@ -20,7 +22,7 @@ _DAMPING_6 = SINGULAR_DAMPING * np.eye(6)
 _DAMPING_6.flags.writeable = False
 
 
-def spd_solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+def spd_solve(A: npt.NDArray[np.float64], B: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     """Solves A X = B for symmetric positive definite A, reading only A's upper triangle.
 
     LAPACK's Cholesky solve costs ~1 us here against 4-18 us for `np.linalg.solve`. A matrix that
@@ -31,7 +33,8 @@ def spd_solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     if info == 0:
         return x
     full = np.triu(A) + np.triu(A, 1).T
-    return np.linalg.solve(full, B)
+    # numpy's stub widens the float64 solution to floating.
+    return cast("npt.NDArray[np.float64]", np.linalg.solve(full, B))
 
 
 @dataclass(frozen=True)
@@ -51,22 +54,22 @@ class SlaveDynamics:
             J^T (001 eq 8), with Lambda = (A + SINGULAR_DAMPING I)^-1.
     """
 
-    q: np.ndarray
-    qd: np.ndarray
-    p_world_tool: np.ndarray
-    R_world_tool: np.ndarray
-    J: np.ndarray
-    v_world_tool: np.ndarray
-    M_upper: np.ndarray
-    nle: np.ndarray
-    gravity: np.ndarray
-    MinvJT: np.ndarray
-    A: np.ndarray
-    JbarT: np.ndarray
+    q: npt.NDArray[np.float64]
+    qd: npt.NDArray[np.float64]
+    p_world_tool: npt.NDArray[np.float64]
+    R_world_tool: npt.NDArray[np.float64]
+    J: npt.NDArray[np.float64]
+    v_world_tool: npt.NDArray[np.float64]
+    M_upper: npt.NDArray[np.float64]
+    nle: npt.NDArray[np.float64]
+    gravity: npt.NDArray[np.float64]
+    MinvJT: npt.NDArray[np.float64]
+    A: npt.NDArray[np.float64]
+    JbarT: npt.NDArray[np.float64]
 
 
 def slave_dynamics(
-    robot: RobotModel, data: pin.Data, q: np.ndarray, qd: np.ndarray
+    robot: RobotModel, data: pin.Data, q: npt.NDArray[np.float64], qd: npt.NDArray[np.float64]
 ) -> SlaveDynamics:
     """Computes the slave's terms at (q, qd) with the caller's pinocchio scratch `data`.
 

@@ -11,12 +11,15 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 from scipy import signal
 
 from haptics._checks import positive
 
 
-def clamp_force_norm(force_n: np.ndarray, max_force_n: float) -> tuple[np.ndarray, bool]:
+def clamp_force_norm(
+    force_n: npt.NDArray[np.float64], max_force_n: float
+) -> tuple[npt.NDArray[np.float64], bool]:
     """Scales `force_n` (3,) down to `max_force_n` when its norm exceeds it, keeping direction.
 
     Returns:
@@ -29,7 +32,9 @@ def clamp_force_norm(force_n: np.ndarray, max_force_n: float) -> tuple[np.ndarra
     return force_n * (max_force_n / norm), True
 
 
-def rate_limit(previous_n: np.ndarray, force_n: np.ndarray, max_step_n: float) -> np.ndarray:
+def rate_limit(
+    previous_n: npt.NDArray[np.float64], force_n: npt.NDArray[np.float64], max_step_n: float
+) -> npt.NDArray[np.float64]:
     """Moves from `previous_n` toward `force_n` by at most `max_step_n` (norm) in one tick."""
     step = force_n - previous_n
     norm = math.sqrt(float(step @ step))
@@ -122,7 +127,7 @@ class LowPass:
         sections: the same coefficients as Python floats (b0, b1, b2, a1, a2), for the step.
     """
 
-    sos: np.ndarray
+    sos: npt.NDArray[np.float64]
     cutoff_hz: float
     order: int
     dt_s: float
@@ -147,24 +152,26 @@ def design_lowpass(cutoff_hz: float, dt_s: float, order: int = 2) -> LowPass:
 
 
 # The filter state: for each section its two delay registers, each a (3,) vector.
-LowPassState = tuple[tuple[np.ndarray, np.ndarray], ...]
+LowPassState = tuple[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]], ...]
 
 
-def lowpass_init(lp: LowPass, x0: np.ndarray | None = None) -> LowPassState:
+def lowpass_init(lp: LowPass, x0: npt.NDArray[np.float64] | None = None) -> LowPassState:
     """Filter state at rest on `x0` (default zero)."""
     zi = signal.sosfilt_zi(lp.sos)  # (n_sections, 2) for a unit step
     x0 = np.zeros(3) if x0 is None else np.asarray(x0, dtype=float)
     return tuple((zi[i, 0] * x0, zi[i, 1] * x0) for i in range(zi.shape[0]))
 
 
-def lowpass_step(lp: LowPass, z: LowPassState, x: np.ndarray) -> tuple[LowPassState, np.ndarray]:
+def lowpass_step(
+    lp: LowPass, z: LowPassState, x: npt.NDArray[np.float64]
+) -> tuple[LowPassState, npt.NDArray[np.float64]]:
     """One sample of the filter on a (3,) vector (transposed direct form II per section).
 
     Returns:
         (new state, filtered (3,) vector).
     """
     y = x
-    new: list[tuple[np.ndarray, np.ndarray]] = []
+    new: list[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]] = []
     for (b0, b1, b2, a1, a2), (z0, z1) in zip(lp.sections, z, strict=True):
         out = b0 * y + z0
         new.append((b1 * y - a1 * out + z1, b2 * y - a2 * out))

@@ -5,13 +5,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 from haptics._checks import finite_vector, non_negative, positive
 
 
 def coulomb_threshold_friction(
-    mu: float, normal_force_n: float, v_t_m_s: np.ndarray, v_sigma_m_s: float
-) -> np.ndarray:
+    mu: float, normal_force_n: float, v_t_m_s: npt.NDArray[np.float64], v_sigma_m_s: float
+) -> npt.NDArray[np.float64]:
     """003 eq 12: F_t = -mu F_n v_t/|v_t| for |v_t| >= v_sigma, scaled by |v_t|/v_sigma below it.
 
     The paper writes mu sgn(v_t) F_n for the magnitude; the force on the tool opposes sliding,
@@ -45,11 +46,11 @@ def hertz_corrected_friction(
     poisson_ratio: float,
     radius_m: float,
     depth_m: float,
-    v_t_m_s: np.ndarray,
+    v_t_m_s: npt.NDArray[np.float64],
     delta: float,
     stiffness_n_per_m: float,
     v_sigma_m_s: float,
-) -> np.ndarray:
+) -> npt.NDArray[np.float64]:
     """000 eq 13: F_f = mu F_n [1 + (2 nu - 1) 3 a^2 / (10 R^2)] n_v + delta sqrt(K) v_e, a^2 = R d.
 
     n_v is the unit vector against the sliding velocity v_e (so friction opposes sliding), and

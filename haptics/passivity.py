@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 
 @dataclass(frozen=True)
@@ -29,12 +30,12 @@ class PassivityState:
 
 def passivity_step(
     state: PassivityState,
-    force_n: np.ndarray,
-    velocity_m_s: np.ndarray,
+    force_n: npt.NDArray[np.float64],
+    velocity_m_s: npt.NDArray[np.float64],
     dt_s: float,
     control: bool,
     min_speed_m_s: float = 1e-6,
-) -> tuple[PassivityState, np.ndarray, float]:
+) -> tuple[PassivityState, npt.NDArray[np.float64], float]:
     """Observes the port energy for one tick and, if `control`, damps a negative balance.
 
     Args:

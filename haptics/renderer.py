@@ -13,6 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import numpy.typing as npt
 
 from haptics.config import CONTACT_MODEL_CHOICES, FRICTION_MODEL_CHOICES, HapticsConfig
 from haptics.dynamics import SlaveDynamics
@@ -165,9 +166,9 @@ class RenderInput:
     """
 
     dyn: SlaveDynamics
-    tau_task_nm: np.ndarray
+    tau_task_nm: npt.NDArray[np.float64]
     contact: ContactRecord
-    master_velocity_m_s: np.ndarray
+    master_velocity_m_s: npt.NDArray[np.float64]
     t_s: float
 
 
@@ -178,7 +179,7 @@ class RendererState:
     ramp: RampState = field(default_factory=RampState)
     deformation: DeformationState = field(default_factory=DeformationState)
     lowpass_z: LowPassState | None = None
-    previous_feedback_n: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    previous_feedback_n: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
     passivity: PassivityState = field(default_factory=PassivityState)
     rejected_inputs: int = 0
 
@@ -203,10 +204,10 @@ class RenderOutput:
     model: str
     normal_force_n: float
     impulse_n: float
-    friction_force_n: np.ndarray
-    contact_force_n: np.ndarray
+    friction_force_n: npt.NDArray[np.float64]
+    contact_force_n: npt.NDArray[np.float64]
     ramp: float
-    feedback_force_n: np.ndarray
+    feedback_force_n: npt.NDArray[np.float64]
     clamped: bool
     passivity_alpha: float
     passivity_energy_j: float
@@ -262,8 +263,8 @@ NORMAL_MODELS: dict[str, NormalModel] = {
 
 
 def _friction(
-    p: RendererParams, m: MaterialTerms, fn: float, v_t: np.ndarray, depth_m: float
-) -> np.ndarray:
+    p: RendererParams, m: MaterialTerms, fn: float, v_t: npt.NDArray[np.float64], depth_m: float
+) -> npt.NDArray[np.float64]:
     cfg, mat = p.config, m.material
     if cfg.friction_model == "coulomb":
         return coulomb_threshold_friction(mat.friction_coefficient, fn, v_t, cfg.v_sigma_m_s)

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from haptics._checks import finite, non_negative, positive
 from haptics.dynamics import SlaveDynamics
 
 
-def dynamics_based_force(dyn: SlaveDynamics, tau_task_nm: np.ndarray) -> np.ndarray:
+def dynamics_based_force(
+    dyn: SlaveDynamics, tau_task_nm: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
     """003 eq 6: F = -J^{-T}(q) (M(q) qdd_d + V(q, qd_d)), the wrench that stops the desired motion.
 
     The bracket is the torque the controller spends on motion beyond gravity (`tau_task_nm`,
@@ -27,12 +30,12 @@ def dynamics_based_force(dyn: SlaveDynamics, tau_task_nm: np.ndarray) -> np.ndar
     return -(dyn.JbarT @ tau_task_nm)
 
 
-def normal_component(force_n: np.ndarray, normal: np.ndarray) -> float:
+def normal_component(force_n: npt.NDArray[np.float64], normal: npt.NDArray[np.float64]) -> float:
     """max(0, F . n): a rigid contact can push but not pull (003, after eq 6)."""
     return max(0.0, float(force_n[0] * normal[0] + force_n[1] * normal[1] + force_n[2] * normal[2]))
 
 
-def normal_effective_mass_kg(dyn: SlaveDynamics, normal: np.ndarray) -> float:
+def normal_effective_mass_kg(dyn: SlaveDynamics, normal: npt.NDArray[np.float64]) -> float:
     """The slave's mass felt along n at the tool point, 1 / (n^T J_v M^-1 J_v^T n).
 
     003 eq 10 writes M_x = J^-T M J^-1; for an impulse at a point contact, which applies no

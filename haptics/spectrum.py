@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
+import numpy.typing as npt
 from scipy import signal
 
 from haptics.feedback import LowPass
 
 
 def force_spectrum(
-    force_n: np.ndarray, dt_s: float, max_hz: float = 50.0
-) -> tuple[np.ndarray, np.ndarray]:
+    force_n: npt.NDArray[np.float64], dt_s: float, max_hz: float = 50.0
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """One-sided amplitude spectrum of a sampled force, up to `max_hz` (003 Fig 8: 0-50 Hz).
 
     The mean is removed first (it would dominate the 0 Hz bin). Amplitudes are scaled so that a
@@ -29,7 +32,7 @@ def force_spectrum(
     if dt_s <= 0:
         raise ValueError(f"force spectrum: dt_s must be > 0, got {dt_s}")
     spectrum = np.abs(np.fft.rfft(x - x.mean())) * 2.0 / x.size
-    freqs = np.fft.rfftfreq(x.size, dt_s)
+    freqs = cast("npt.NDArray[np.float64]", np.fft.rfftfreq(x.size, dt_s))  # stub: floating
     keep = freqs <= max_hz
     return freqs[keep], spectrum[keep]
 

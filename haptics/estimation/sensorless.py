@@ -25,6 +25,7 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import numpy.typing as npt
 
 from haptics.config import SensorlessConfig
 from haptics.dynamics import SlaveDynamics
@@ -44,12 +45,12 @@ class FrictionParams:
         alpha_v_nm, beta_v_rad_s: the velocity-dependent term and its scale.
     """
 
-    alpha_c_nm: np.ndarray
-    alpha_cl: np.ndarray
-    alpha_sl: np.ndarray
-    beta_l_rad_s: np.ndarray
-    alpha_v_nm: np.ndarray
-    beta_v_rad_s: np.ndarray
+    alpha_c_nm: npt.NDArray[np.float64]
+    alpha_cl: npt.NDArray[np.float64]
+    alpha_sl: npt.NDArray[np.float64]
+    beta_l_rad_s: npt.NDArray[np.float64]
+    alpha_v_nm: npt.NDArray[np.float64]
+    beta_v_rad_s: npt.NDArray[np.float64]
 
     def scaled(self, factors: dict[str, float]) -> FrictionParams:
         """These parameters with some multiplied (an identified model's error)."""
@@ -57,8 +58,11 @@ class FrictionParams:
 
 
 def joint_friction_nm(
-    qd_rad_s: np.ndarray, tau_load_nm: np.ndarray, p: FrictionParams, sign_eps_rad_s: float = 0.0
-) -> np.ndarray:
+    qd_rad_s: npt.NDArray[np.float64],
+    tau_load_nm: npt.NDArray[np.float64],
+    p: FrictionParams,
+    sign_eps_rad_s: float = 0.0,
+) -> npt.NDArray[np.float64]:
     """001 eq 4: joint friction torque (nq,) opposing qd.
 
     Args:
@@ -87,12 +91,14 @@ class DriveParams:
         rotor_inertia_kg_m2: J_m, motor side.
     """
 
-    torque_constant_nm_per_a: np.ndarray
-    gear_ratio: np.ndarray
-    rotor_inertia_kg_m2: np.ndarray
+    torque_constant_nm_per_a: npt.NDArray[np.float64]
+    gear_ratio: npt.NDArray[np.float64]
+    rotor_inertia_kg_m2: npt.NDArray[np.float64]
 
 
-def motor_current_a(tau_s_nm: np.ndarray, qdd_rad_s2: np.ndarray, d: DriveParams) -> np.ndarray:
+def motor_current_a(
+    tau_s_nm: npt.NDArray[np.float64], qdd_rad_s2: npt.NDArray[np.float64], d: DriveParams
+) -> npt.NDArray[np.float64]:
     """001 eq 2 solved for I: the current that gives output torque tau_s at joint accel qdd.
 
     With theta = N q (motor angle), tau_s = N (K_t I - J_m theta_dd) gives
@@ -102,13 +108,15 @@ def motor_current_a(tau_s_nm: np.ndarray, qdd_rad_s2: np.ndarray, d: DriveParams
     return (tau_s_nm / n + d.rotor_inertia_kg_m2 * n * qdd_rad_s2) / d.torque_constant_nm_per_a
 
 
-def output_torque_nm(current_a: np.ndarray, qdd_rad_s2: np.ndarray, d: DriveParams) -> np.ndarray:
+def output_torque_nm(
+    current_a: npt.NDArray[np.float64], qdd_rad_s2: npt.NDArray[np.float64], d: DriveParams
+) -> npt.NDArray[np.float64]:
     """001 eq 2: tau_s = N (K_t I - J_m N qdd)."""
     n = d.gear_ratio
     return n * (d.torque_constant_nm_per_a * current_a - d.rotor_inertia_kg_m2 * n * qdd_rad_s2)
 
 
-def _zeros() -> np.ndarray:
+def _zeros() -> npt.NDArray[np.float64]:
     return np.zeros(0)
 
 
@@ -116,8 +124,8 @@ def _zeros() -> np.ndarray:
 class EstimatorState:
     """The estimator between ticks: the previous velocity and the filtered external torque."""
 
-    qd_prev: np.ndarray = field(default_factory=_zeros)
-    tau_ext_filtered: np.ndarray = field(default_factory=_zeros)
+    qd_prev: npt.NDArray[np.float64] = field(default_factory=_zeros)
+    tau_ext_filtered: npt.NDArray[np.float64] = field(default_factory=_zeros)
 
 
 @dataclass(frozen=True)
@@ -130,9 +138,9 @@ class ForceEstimate:
         wrench_world: (6,) the whole (J^T)^# tau_ext.
     """
 
-    tau_ext_nm: np.ndarray
-    force_world_n: np.ndarray
-    wrench_world: np.ndarray
+    tau_ext_nm: npt.NDArray[np.float64]
+    force_world_n: npt.NDArray[np.float64]
+    wrench_world: npt.NDArray[np.float64]
 
 
 def lowpass_alpha(cutoff_hz: float, dt_s: float) -> float:
@@ -144,8 +152,8 @@ def lowpass_alpha(cutoff_hz: float, dt_s: float) -> float:
 def estimate_external_force(
     state: EstimatorState,
     dyn: SlaveDynamics,
-    current_a: np.ndarray,
-    qd_next_rad_s: np.ndarray,
+    current_a: npt.NDArray[np.float64],
+    qd_next_rad_s: npt.NDArray[np.float64],
     drive: DriveParams,
     friction: FrictionParams,
     dt_s: float,
@@ -183,7 +191,7 @@ def estimate_external_force(
 
 
 def drive_models(
-    config: SensorlessConfig, tau_max_nm: np.ndarray
+    config: SensorlessConfig, tau_max_nm: npt.NDArray[np.float64]
 ) -> tuple[DriveParams, FrictionParams, DriveParams, FrictionParams]:
     """(true drive, true friction, identified drive, identified friction) for a robot whose
     joints have these torque limits (friction scales with the limit; 87 N m is 1)."""
@@ -251,7 +259,9 @@ class DriveSimulation:
         dt_s: the tick.
     """
 
-    def __init__(self, config: SensorlessConfig, tau_max_nm: np.ndarray, dt_s: float) -> None:
+    def __init__(
+        self, config: SensorlessConfig, tau_max_nm: npt.NDArray[np.float64], dt_s: float
+    ) -> None:
         check_sensorless(config)
         self.config, self.dt_s = config, dt_s
         self.drive, self.friction, self.id_drive, self.id_friction = drive_models(
@@ -264,7 +274,9 @@ class DriveSimulation:
         self._dyn: SlaveDynamics | None = None
         self.friction_nm = np.zeros(tau_max_nm.shape[0])
 
-    def link_torque(self, tau_s_nm: np.ndarray, dyn: SlaveDynamics) -> np.ndarray:
+    def link_torque(
+        self, tau_s_nm: npt.NDArray[np.float64], dyn: SlaveDynamics
+    ) -> npt.NDArray[np.float64]:
         """What reaches the links of the commanded output torque: less the true friction."""
         self._tau_s, self._dyn = tau_s_nm, dyn
         self.friction_nm = joint_friction_nm(
@@ -272,7 +284,7 @@ class DriveSimulation:
         )
         return tau_s_nm - self.friction_nm
 
-    def estimate(self, qd_next_rad_s: np.ndarray) -> ForceEstimate:
+    def estimate(self, qd_next_rad_s: npt.NDArray[np.float64]) -> ForceEstimate:
         """Measures the tick's currents and velocity (with noise) and estimates the force."""
         dyn = self._dyn
         assert dyn is not None, "link_torque runs first in a tick"

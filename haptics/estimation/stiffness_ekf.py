@@ -21,6 +21,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 import pinocchio as pin
 
 from scene.robots import RobotModel
@@ -32,8 +33,8 @@ _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 class ContactGeometry:
     """Where the contact is: the outward normal (3,) and a point of the surface (3,)."""
 
-    normal: np.ndarray
-    point_m: np.ndarray
+    normal: npt.NDArray[np.float64]
+    point_m: npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -79,24 +80,24 @@ def _contact_force(
 class _Terms:
     """What one evaluation at (q, qd, k) gives: the step and its derivatives."""
 
-    q_next: np.ndarray
-    qd_next: np.ndarray
-    tau_ext: np.ndarray
-    dqdd_dq: np.ndarray
-    dqdd_dqd: np.ndarray
-    dqdd_dk: np.ndarray
-    dtau_dq: np.ndarray
-    dtau_dqd: np.ndarray
-    dtau_dk: np.ndarray
+    q_next: npt.NDArray[np.float64]
+    qd_next: npt.NDArray[np.float64]
+    tau_ext: npt.NDArray[np.float64]
+    dqdd_dq: npt.NDArray[np.float64]
+    dqdd_dqd: npt.NDArray[np.float64]
+    dqdd_dk: npt.NDArray[np.float64]
+    dtau_dq: npt.NDArray[np.float64]
+    dtau_dqd: npt.NDArray[np.float64]
+    dtau_dk: npt.NDArray[np.float64]
 
 
 def _evaluate(
     robot: RobotModel,
     data: pin.Data,
-    q: np.ndarray,
-    qd: np.ndarray,
+    q: npt.NDArray[np.float64],
+    qd: npt.NDArray[np.float64],
     k: float,
-    tau: np.ndarray,
+    tau: npt.NDArray[np.float64],
     contact: ContactGeometry,
     delta: float,
     h: float,
@@ -152,12 +153,12 @@ def impedance_force_n(
 def semi_implicit_step(
     robot: RobotModel,
     data: pin.Data,
-    x: np.ndarray,
-    tau: np.ndarray,
+    x: npt.NDArray[np.float64],
+    tau: npt.NDArray[np.float64],
     contact: ContactGeometry,
     delta: float,
     h: float,
-) -> np.ndarray:
+) -> npt.NDArray[np.float64]:
     """000 eq 1-4: X_+ = f(X, tau) for X = [q, qd, k] (2 nq + 1,)."""
     n = robot.nq
     t = _evaluate(robot, data, x[:n], x[n : 2 * n], float(x[-1]), tau, contact, delta, h)
@@ -167,12 +168,12 @@ def semi_implicit_step(
 def linearise(
     robot: RobotModel,
     data: pin.Data,
-    x: np.ndarray,
-    tau: np.ndarray,
+    x: npt.NDArray[np.float64],
+    tau: npt.NDArray[np.float64],
     contact: ContactGeometry,
     delta: float,
     h: float,
-) -> np.ndarray:
+) -> npt.NDArray[np.float64]:
     """000 eq 5: A = df/dX, (2 nq + 1, 2 nq + 1), with the qd blocks eq 5 leaves out.
 
     A = [[I + h^2 G_q, h (I + h G_qd), h^2 G_k],
@@ -184,7 +185,7 @@ def linearise(
     return _transition(t, n, h)
 
 
-def _transition(t: _Terms, n: int, h: float) -> np.ndarray:
+def _transition(t: _Terms, n: int, h: float) -> npt.NDArray[np.float64]:
     eye = np.eye(n)
     A = np.zeros((2 * n + 1, 2 * n + 1))
     A[:n, :n] = eye + h * h * t.dqdd_dq
@@ -201,8 +202,8 @@ def _transition(t: _Terms, n: int, h: float) -> np.ndarray:
 class EkfState:
     """The posterior N(mu, sigma) over X = [q, qd, k] (000 eq 6)."""
 
-    mu: np.ndarray
-    sigma: np.ndarray
+    mu: npt.NDArray[np.float64]
+    sigma: npt.NDArray[np.float64]
 
     @property
     def stiffness_n_per_m(self) -> float:
@@ -215,7 +216,9 @@ class EkfState:
         return float(math.sqrt(max(self.sigma[-1, -1], 0.0)))
 
 
-def ekf_init(q: np.ndarray, qd: np.ndarray, config: EkfConfig) -> EkfState:
+def ekf_init(
+    q: npt.NDArray[np.float64], qd: npt.NDArray[np.float64], config: EkfConfig
+) -> EkfState:
     """The prior: the measured joint state and the stiffness prior."""
     n = q.shape[0]
     mu = np.concatenate([q, qd, [config.k0_n_per_m]])
@@ -229,9 +232,9 @@ def ekf_step(
     state: EkfState,
     robot: RobotModel,
     data: pin.Data,
-    tau_applied: np.ndarray,
-    q_meas: np.ndarray,
-    tau_ext_meas: np.ndarray,
+    tau_applied: npt.NDArray[np.float64],
+    q_meas: npt.NDArray[np.float64],
+    tau_ext_meas: npt.NDArray[np.float64],
     contact: ContactGeometry,
     config: EkfConfig,
     h: float,

@@ -25,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 from numpy.lib.stride_tricks import sliding_window_view
 
 from haptics.estimation.surface_columns import SIGNAL_COLUMNS
@@ -84,7 +85,9 @@ class WindowSpec:
         return tuple(f"{s}:{stat}" for s in self.signals for stat in STATISTICS)
 
 
-def friction_ratio(friction_force_n: np.ndarray, normal_force_n: np.ndarray) -> np.ndarray:
+def friction_ratio(
+    friction_force_n: npt.NDArray[np.float64], normal_force_n: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
     """|F_t| / F_n, an apparent friction coefficient (0 out of contact)."""
     fn = np.asarray(normal_force_n, dtype=float)
     return np.where(
@@ -92,7 +95,9 @@ def friction_ratio(friction_force_n: np.ndarray, normal_force_n: np.ndarray) -> 
     )
 
 
-def signal_matrix(columns: dict[str, np.ndarray], spec: WindowSpec) -> np.ndarray:
+def signal_matrix(
+    columns: dict[str, npt.NDArray[np.float64]], spec: WindowSpec
+) -> npt.NDArray[np.float64]:
     """(n, s) the set's base signals from dataset-like columns (derived ones computed here)."""
     cols = []
     for name in spec.signals:
@@ -104,11 +109,11 @@ def signal_matrix(columns: dict[str, np.ndarray], spec: WindowSpec) -> np.ndarra
 
 
 def window_features(
-    signals: np.ndarray,
-    normal_force_n: np.ndarray,
-    slip_speed_m_s: np.ndarray,
+    signals: npt.NDArray[np.float64],
+    normal_force_n: npt.NDArray[np.float64],
+    slip_speed_m_s: npt.NDArray[np.float64],
     spec: WindowSpec,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Features of every window of one continuous record.
 
     Args:

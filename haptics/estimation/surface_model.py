@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from haptics.estimation.surface_features import FEATURE_VERSION, WindowSpec
 
@@ -58,7 +59,9 @@ class SurfaceModel:
     spec: WindowSpec
     classes: tuple[str, ...]
 
-    def predict_proba(self, features: np.ndarray, threads: int = -1) -> np.ndarray:
+    def predict_proba(
+        self, features: npt.NDArray[np.float64], threads: int = -1
+    ) -> npt.NDArray[np.float64]:
         """(m, k) class probabilities of (m, f) feature rows (threads -1: all cores)."""
         features = np.atleast_2d(np.asarray(features, dtype=float))
         n_features = len(self.spec.feature_names)
@@ -70,7 +73,9 @@ class SurfaceModel:
         return self.classifier.predict_proba(features, thread_count=threads)
 
 
-def train(features: np.ndarray, labels: np.ndarray, spec: WindowSpec, params: TrainParams):
+def train(
+    features: npt.NDArray[np.float64], labels: npt.ArrayLike, spec: WindowSpec, params: TrainParams
+) -> SurfaceModel:
     """Fits a classifier.
 
     Args:
