@@ -28,7 +28,6 @@ from teleop.experiments.seed002_sim import (
     MATERIALS,
     PATHS,
     RunSpec,
-    WallSetup,
     hertz_gain,
     hunt_crossley_lambda,
     simulate_run,
@@ -146,17 +145,6 @@ class DatasetSpec:
         return specs
 
 
-_WORKER_SETUP: WallSetup | None = None
-
-
-def _worker_run(spec: RunSpec) -> dict[str, np.ndarray]:
-    """One run in a worker process (the robot is loaded once per worker)."""
-    global _WORKER_SETUP
-    if _WORKER_SETUP is None:
-        _WORKER_SETUP = wall_setup()
-    return simulate_run(spec, _WORKER_SETUP)
-
-
 def generate(
     specs: Sequence[RunSpec], workers: int | None = None
 ) -> Iterator[dict[str, np.ndarray]]:
@@ -177,7 +165,9 @@ def generate(
         return
     # spawn: pybullet and pinocchio state must not be forked from a parent that holds them.
     with ProcessPoolExecutor(min(workers, len(specs)), mp_context=get_context("spawn")) as pool:
-        yield from pool.map(_worker_run, specs)
+        # Each run loads its own setup in its worker (~5-20 ms against the run's seconds), so no
+        # per-process global keeps one.
+        yield from pool.map(simulate_run, specs)
 
 
 def _materials_meta(names: Sequence[str], radius_m: float) -> dict[str, Any]:
