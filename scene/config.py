@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-CONTACT_SURFACES = ("simulation", "scan", "primitives")
+CONTACT_SURFACES: tuple[str, ...] = ("simulation", "scan", "primitives")
+# Seed 000's four materials in its order: the slabs' default and its experiments' materials.
+SEED000_MATERIALS: tuple[str, ...] = ("wood", "silica_gel", "foam", "sponge")
 
 
 @dataclass(frozen=True)
@@ -127,7 +129,7 @@ class SceneConfig:
     # +y in the block's footprint (seed 000's order: wood, silica gel, foam, sponge); "incline"
     # and "curved": seed 001's surfaces (see scene.world.preset_boxes).
     preset: str = "block"
-    slab_materials: tuple[str, ...] = ("wood", "silica_gel", "foam", "sponge")
+    slab_materials: tuple[str, ...] = SEED000_MATERIALS
     # Seed 001's unknown surfaces ("incline", "curved" presets): the tilt and the radius.
     incline_deg: float = 10.0
     curved_radius_m: float = 0.25

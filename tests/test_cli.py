@@ -101,6 +101,7 @@ def test_each_experiment_and_dataset_has_its_runner_and_its_modules_table() -> N
 
 
 def test_the_experiment_names_and_seed002_help_follow_the_experiments_own_lists() -> None:
+    from haptics.estimation.surface_features import FEATURE_SETS
     from teleop.experiments.seed001 import SURFACES
     from teleop.experiments.seed002_sim import MATERIALS, PATHS
     from web import cli
@@ -113,6 +114,8 @@ def test_the_experiment_names_and_seed002_help_follow_the_experiments_own_lists(
         helps = {a.dest: a.help for a in sub.choices[command]._actions}
         assert " ".join(MATERIALS) in helps["materials"]
         assert " ".join(PATHS) in helps["paths"]
+    defaults = {a.dest: a.default for a in sub.choices["experiment"]._actions}
+    assert defaults["feature_sets"] == list(FEATURE_SETS)
 
 
 def test_experiment_prints_its_modules_table_or_its_json(

@@ -28,7 +28,7 @@ import numpy as np
 import pinocchio as pin
 
 from haptics.estimation.stiffness_ekf import ContactGeometry, EkfConfig, ekf_init, ekf_step
-from scene.config import RobotConfig
+from scene.config import SEED000_MATERIALS, RobotConfig
 from scene.materials import get_material, linearised_hertz_stiffness_n_per_m
 from scene.robots import RobotModel, load_robot
 from teleop.config import FORCE_LAWS, Config
@@ -36,7 +36,7 @@ from teleop.events import SetMaterial
 from teleop.master.sources import WaypointPath
 from teleop.session import Session
 
-MATERIALS: tuple[str, ...] = ("wood", "silica_gel", "foam", "sponge")
+MATERIALS: tuple[str, ...] = SEED000_MATERIALS
 DESIRED_FORCE_N = 10.0
 SETTLE_S = 3.0
 
