@@ -9,6 +9,7 @@ from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, cast
 
 import numpy as np
+import numpy.typing as npt
 
 from haptics.dynamics import SlaveDynamics, slave_dynamics
 from haptics.estimation.sensorless import DriveSimulation
@@ -88,20 +89,21 @@ class StepSnapshot:
 
     step: int
     t_s: float
-    raw_target_m: np.ndarray  # what the source gave (may be non-finite: it is then refused)
-    master_target_m: np.ndarray  # the last valid operator target
-    handle_m: np.ndarray  # the device handle (= target for a kinematic master)
-    filtered_target_m: np.ndarray
-    slave_target_world_m: np.ndarray
-    q_rad: np.ndarray
-    qd_rad_s: np.ndarray
-    tau_nm: np.ndarray
-    tool_world_m: np.ndarray
-    tool_velocity_world_m_s: np.ndarray
+    # what the source gave (may be non-finite: it is then refused)
+    raw_target_m: npt.NDArray[np.float64]
+    master_target_m: npt.NDArray[np.float64]  # the last valid operator target
+    handle_m: npt.NDArray[np.float64]  # the device handle (= target for a kinematic master)
+    filtered_target_m: npt.NDArray[np.float64]
+    slave_target_world_m: npt.NDArray[np.float64]
+    q_rad: npt.NDArray[np.float64]
+    qd_rad_s: npt.NDArray[np.float64]
+    tau_nm: npt.NDArray[np.float64]
+    tool_world_m: npt.NDArray[np.float64]
+    tool_velocity_world_m_s: npt.NDArray[np.float64]
     contact: ContactRecord
     render: RenderOutput
-    master_velocity_m_s: np.ndarray
-    feedback_force_n: np.ndarray
+    master_velocity_m_s: npt.NDArray[np.float64]
+    feedback_force_n: npt.NDArray[np.float64]
     feedback_clamped: bool
     clutched: bool
     held: bool
@@ -110,8 +112,8 @@ class StepSnapshot:
     events: tuple[Event, ...] = ()
     # With haptics.sensorless: the estimated external force on the tool (001 eq 1-8); with the
     # hybrid force controller: its predicted normal (into the surface) and amendment e.
-    estimated_force_world_n: np.ndarray = field(default_factory=lambda: _ZERO3)
-    predicted_normal: np.ndarray = field(default_factory=lambda: _ZERO3)
+    estimated_force_world_n: npt.NDArray[np.float64] = field(default_factory=lambda: _ZERO3)
+    predicted_normal: npt.NDArray[np.float64] = field(default_factory=lambda: _ZERO3)
     amendment_m: float = 0.0
     # With the "mpc" or "gape" force law: the EKF's contact stiffness and its SD (000; nan
     # before the first contact).
@@ -124,11 +126,12 @@ class StepSnapshot:
     faulted: bool = False
     faults: int = 0
     resume_distance_m: float = 0.0
-    fault_master_m: np.ndarray = field(default_factory=lambda: _ZERO3)  # the pose to return to
+    # the pose to return to
+    fault_master_m: npt.NDArray[np.float64] = field(default_factory=lambda: _ZERO3)
     limit_hits: tuple[int, ...] = (0, 0, 0, 0, 0)
 
 
-def _raw_array(raw: object) -> np.ndarray:
+def _raw_array(raw: object) -> npt.NDArray[np.float64]:
     """The source's raw target as floats for the record (NaN where it was not even numeric)."""
     try:
         return np.array(raw, dtype=float).reshape(-1)
@@ -136,7 +139,7 @@ def _raw_array(raw: object) -> np.ndarray:
         return np.full(3, np.nan)
 
 
-def _frozen(a: np.ndarray) -> np.ndarray:
+def _frozen(a: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     a.flags.writeable = False
     return a
 
@@ -206,7 +209,7 @@ class Session:
                 self.contact_estimator = ContactEstimator(
                     self.robot, MpcConfig(), EkfConfig(k_walk=0.01), hybrid.joint_bandwidth_hz
                 )
-        self._tau_prev: np.ndarray | None = None
+        self._tau_prev: npt.NDArray[np.float64] | None = None
         self.recognizer: SurfaceRecognizer | None = None
         if teleop.recognition.model_path:
             # Imported here: sessions without recognition never load catboost.
@@ -227,7 +230,7 @@ class Session:
         self._data = self.robot.model.createData()
         self._master = MasterState(target_m=np.zeros(3))
         self._device = DeviceState()
-        self._previous_target_m: np.ndarray | None = None
+        self._previous_target_m: npt.NDArray[np.float64] | None = None
         self._mapping_state = mapping_init()
         # The mapping anchors the master origin at the tool's home pose.
         T_world_home = tool_pose(self.robot, self.robot.home_q_rad)
@@ -273,8 +276,8 @@ class Session:
         # resume_distance_m of where it was on the last tick before the fault.
         self._fault = False
         self.faults = 0
-        self._fault_master_m: np.ndarray | None = None
-        self._last_master_m: np.ndarray | None = None
+        self._fault_master_m: npt.NDArray[np.float64] | None = None
+        self._last_master_m: npt.NDArray[np.float64] | None = None
         self._resume_distance_m = 0.0
         self.limit_hits = [0] * len(LIMIT_NAMES)
         self.step_index = 0
@@ -513,7 +516,7 @@ class Session:
         stage[4], stage[5], stage[6], stage[7] = t5 - t4, t6 - t5, t7 - t6, t8 - t7
         return snapshot
 
-    def _fault_step(self, master_m: np.ndarray) -> None:
+    def _fault_step(self, master_m: npt.NDArray[np.float64]) -> None:
         """While faulted: hold the mapping at the pre-fault master pose; once the feedback has
         faded out, release as soon as the master is back near that pose (the mapping's clutch
         release then keeps the slave where it held)."""
@@ -549,7 +552,9 @@ class Session:
             "stiffness_std_n_per_m": estimator.state.stiffness_std_n_per_m,
         }
 
-    def _hybrid_control(self, dyn: SlaveDynamics, reference_m: np.ndarray) -> ControlOutput:
+    def _hybrid_control(
+        self, dyn: SlaveDynamics, reference_m: npt.NDArray[np.float64]
+    ) -> ControlOutput:
         """001's controller: the outer loop every period, the joint position loop every tick.
 
         The force it controls is the sensorless estimate, or the simulation's contact force

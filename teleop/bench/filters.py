@@ -13,6 +13,7 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from haptics.feedback import design_lowpass
 from haptics.spectrum import lowpass_delay_s
@@ -39,11 +40,11 @@ _MAX_LAG_S = 0.1
 class _Slow:
     """The clean motion: 20 mm at 0.5 Hz along x (a deliberate hand motion)."""
 
-    def target_m(self, t_s: float) -> np.ndarray:
+    def target_m(self, t_s: float) -> npt.NDArray[np.float64]:
         return np.array([_SLOW_AMPLITUDE_M * np.sin(2 * np.pi * _SLOW_HZ * t_s), 0.0, 0.0])
 
 
-def _filter_signal(config: FilterConfig, x: np.ndarray) -> np.ndarray:
+def _filter_signal(config: FilterConfig, x: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     (_, step), state = motion_filter(config, DT_S)
     out = np.empty_like(x)
     for i, xi in enumerate(x):
@@ -51,7 +52,7 @@ def _filter_signal(config: FilterConfig, x: np.ndarray) -> np.ndarray:
     return out
 
 
-def _best_lag(clean: np.ndarray, filtered: np.ndarray) -> int:
+def _best_lag(clean: npt.NDArray[np.float64], filtered: npt.NDArray[np.float64]) -> int:
     """The lag (in samples) that best aligns `filtered` with `clean` (least squares)."""
     n = len(clean)
     best, best_err = 0, np.inf

@@ -11,6 +11,7 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from scene.config import RobotConfig
 from scene.robots import RobotModel, load_robot
@@ -29,14 +30,14 @@ from teleop.runtime import (
 from teleop.session import STAGE_NAMES, Session
 
 
-def _stages_json(stage_ns: np.ndarray) -> dict[str, dict[str, float]]:
+def _stages_json(stage_ns: npt.NDArray[np.int64]) -> dict[str, dict[str, float]]:
     stats = stage_stats(STAGE_NAMES, stage_ns)
     out = {name: {"p50": round(s.p50, 2), "p99": round(s.p99, 2)} for name, s in stats.items()}
     out["total"] = _total_json(stage_ns)
     return out
 
 
-def _total_json(stage_ns: np.ndarray) -> dict[str, float]:
+def _total_json(stage_ns: npt.NDArray[np.int64]) -> dict[str, float]:
     """p50 / p99 of the whole step (sum of the stages), in microseconds."""
     if stage_ns.size == 0:
         return {"p50": 0.0, "p99": 0.0}
@@ -126,7 +127,7 @@ def _renderer_costs(
     return out
 
 
-def _free_json(free: FreeRunStats, normal_force_n: np.ndarray) -> dict[str, Any]:
+def _free_json(free: FreeRunStats, normal_force_n: npt.NDArray[np.float64]) -> dict[str, Any]:
     in_contact = normal_force_n > 0.0
     return {
         "steps": free.steps,

@@ -16,9 +16,10 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from scene.config import RobotConfig, ScannerConfig
-from scene.robots import load_robot
+from scene.robots import RobotModel, load_robot
 from scene.scanner import scan_world
 from scene.scanning import (
     scan_scene,
@@ -33,7 +34,9 @@ from teleop.config import Config
 from teleop.session import Session
 
 
-def _press(config: Config, surface: str, steps: int, robot: Any) -> tuple[np.ndarray, np.ndarray]:
+def _press(
+    config: Config, surface: str, steps: int, robot: RobotModel
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """(feedback (steps, 3), tool centres (steps, 3)) of the scripted press on one surface."""
     config = replace(config, scene=replace(config.scene, contact_surface=surface))
     with Session(config, robot=robot) as session:
@@ -44,7 +47,7 @@ def _press(config: Config, surface: str, steps: int, robot: Any) -> tuple[np.nda
     return feedback, tool
 
 
-def _rms(a: np.ndarray, b: np.ndarray) -> float:
+def _rms(a: npt.NDArray[np.float64], b: npt.NDArray[np.float64]) -> float:
     """RMS of the vector difference."""
     return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))))
 

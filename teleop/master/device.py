@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 
 MASTER_KINDS = ("kinematic", "device")
 
@@ -60,16 +61,16 @@ class MasterConfig:
 class DeviceState:
     """The handle: position and velocity in the master frame (origin at the workspace centre)."""
 
-    position_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    velocity_m_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    position_m: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+    velocity_m_s: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
 
 
 def device_step(
     state: DeviceState,
     config: MasterConfig,
-    target_m: np.ndarray,
-    target_velocity_m_s: np.ndarray,
-    feedback_force_n: np.ndarray,
+    target_m: npt.NDArray[np.float64],
+    target_velocity_m_s: npt.NDArray[np.float64],
+    feedback_force_n: npt.NDArray[np.float64],
     dt_s: float,
 ) -> DeviceState:
     """Integrates the handle one tick (semi-implicit Euler), kept inside the workspace box.
@@ -95,7 +96,9 @@ def device_step(
     return DeviceState(clamped, v_new)
 
 
-def _clamp_box(x: np.ndarray, half: tuple[float, float, float]) -> np.ndarray:
+def _clamp_box(
+    x: npt.NDArray[np.float64], half: tuple[float, float, float]
+) -> npt.NDArray[np.float64]:
     """`x` itself when inside the box (no copy), else the nearest point of the box."""
     hx, hy, hz = half
     px, py, pz = x.tolist()
@@ -114,9 +117,9 @@ class MasterState:
         feedback_force_n: (3,) the force the device renders (set by the feedback stage).
     """
 
-    target_m: np.ndarray
+    target_m: npt.NDArray[np.float64]
     rejected_targets: int = 0
-    feedback_force_n: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    feedback_force_n: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
 
 
 def read_master(state: MasterState, raw_target_m: object) -> MasterState:
@@ -131,6 +134,6 @@ def read_master(state: MasterState, raw_target_m: object) -> MasterState:
     return MasterState(target, state.rejected_targets, state.feedback_force_n)
 
 
-def apply_feedback(state: MasterState, feedback_force_n: np.ndarray) -> MasterState:
+def apply_feedback(state: MasterState, feedback_force_n: npt.NDArray[np.float64]) -> MasterState:
     """Sets the force the device renders on its next tick."""
     return MasterState(state.target_m, state.rejected_targets, feedback_force_n)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from haptics.feedback import LowPass, LowPassState, design_lowpass, lowpass_init, lowpass_step
 
@@ -49,7 +50,7 @@ class FilterConfig:
 class SlidingAverageState:
     """The last `window` samples, a ring buffer (rows beyond `count` are unused)."""
 
-    samples: np.ndarray  # (window, 3)
+    samples: npt.NDArray[np.float64]  # (window, 3)
     next_index: int = 0
     count: int = 0
     rejected: int = 0
@@ -63,8 +64,8 @@ def sliding_average_init(window: int) -> SlidingAverageState:
 
 
 def sliding_average_step(
-    state: SlidingAverageState, x_m: np.ndarray
-) -> tuple[SlidingAverageState, np.ndarray]:
+    state: SlidingAverageState, x_m: npt.NDArray[np.float64]
+) -> tuple[SlidingAverageState, npt.NDArray[np.float64]]:
     """Adds `x_m` (3,) and returns (new state, mean of the last min(count, window) samples).
 
     A constant input comes out unchanged; the delay on a ramp is (window - 1) / 2 samples.
@@ -80,8 +81,8 @@ def sliding_average_step(
 
 
 def outlier_average_step(
-    state: SlidingAverageState, x_m: np.ndarray, threshold_m: float
-) -> tuple[SlidingAverageState, np.ndarray]:
+    state: SlidingAverageState, x_m: npt.NDArray[np.float64], threshold_m: float
+) -> tuple[SlidingAverageState, npt.NDArray[np.float64]]:
     """003's master filter: reject a sample far from the window's mean, then slide the average.
 
     A rejected sample is replaced by the newest accepted one; a full window of rejections in a
@@ -111,8 +112,8 @@ def outlier_average_step(
 class OneEuroState:
     """Last filtered value and filtered speed (None before the first sample)."""
 
-    x_m: np.ndarray | None = None
-    dx_m_s: np.ndarray | None = None
+    x_m: npt.NDArray[np.float64] | None = None
+    dx_m_s: npt.NDArray[np.float64] | None = None
 
 
 def _alpha(cutoff_hz: float, dt_s: float) -> float:
@@ -121,8 +122,8 @@ def _alpha(cutoff_hz: float, dt_s: float) -> float:
 
 
 def one_euro_step(
-    state: OneEuroState, x_m: np.ndarray, config: FilterConfig, dt_s: float
-) -> tuple[OneEuroState, np.ndarray]:
+    state: OneEuroState, x_m: npt.NDArray[np.float64], config: FilterConfig, dt_s: float
+) -> tuple[OneEuroState, npt.NDArray[np.float64]]:
     """The one-euro filter (Casiez, Roussel, Vogel 2012) on a (3,) position.
 
     A first-order low-pass whose cut-off rises with the (filtered) speed: heavy smoothing at
@@ -156,7 +157,9 @@ def _butterworth_init(config: FilterConfig, dt_s: float) -> ButterworthState:
     )
 
 
-def _butterworth_step(state: ButterworthState, x: np.ndarray, config: FilterConfig, dt_s: float):
+def _butterworth_step(
+    state: ButterworthState, x: npt.NDArray[np.float64], config: FilterConfig, dt_s: float
+) -> tuple[ButterworthState, npt.NDArray[np.float64]]:
     z = state.z if state.z is not None else lowpass_init(state.lp, x)
     z, y = lowpass_step(state.lp, z, x)
     return ButterworthState(state.lp, z), y
@@ -164,7 +167,9 @@ def _butterworth_step(state: ButterworthState, x: np.ndarray, config: FilterConf
 
 MotionFilter = tuple[
     Callable[[FilterConfig, float], Any],
-    Callable[[Any, np.ndarray, FilterConfig, float], tuple[Any, np.ndarray]],
+    Callable[
+        [Any, npt.NDArray[np.float64], FilterConfig, float], tuple[Any, npt.NDArray[np.float64]]
+    ],
 ]
 MOTION_FILTERS: dict[str, MotionFilter] = {
     "none": (lambda c, dt: None, lambda s, x, c, dt: (s, x)),

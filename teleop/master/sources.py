@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
+import numpy.typing as npt
 
 
 @dataclass(frozen=True)
@@ -30,7 +31,7 @@ class ScriptConfig:
 class MasterSource(Protocol):
     """Anything that gives the operator's target at a simulated time."""
 
-    def target_m(self, t_s: float) -> np.ndarray:
+    def target_m(self, t_s: float) -> npt.NDArray[np.float64]:
         """(3,) operator target in the master frame at `t_s` (may be non-finite: it is checked)."""
         ...
 
@@ -58,8 +59,8 @@ class WaypointPath:
         loop: repeat the path after its last waypoint instead of holding it.
     """
 
-    times_s: np.ndarray
-    points_m: np.ndarray
+    times_s: npt.NDArray[np.float64]
+    points_m: npt.NDArray[np.float64]
     blend: str = "min_jerk"
     loop: bool = False
     _blend_fn: Callable[[float], float] = field(init=False, repr=False, compare=False)
@@ -88,7 +89,7 @@ class WaypointPath:
         """Time of the last waypoint."""
         return float(self.times_s[-1])
 
-    def target_m(self, t_s: float) -> np.ndarray:
+    def target_m(self, t_s: float) -> npt.NDArray[np.float64]:
         """(3,) position on the path at `t_s`."""
         times = self._times
         if self.loop:
@@ -144,12 +145,14 @@ class SampleStream:
         initial_m: (3,) target before any sample arrives.
     """
 
-    def __init__(self, delay_s: float = 0.05, initial_m: np.ndarray | None = None) -> None:
+    def __init__(
+        self, delay_s: float = 0.05, initial_m: npt.NDArray[np.float64] | None = None
+    ) -> None:
         if not (math.isfinite(delay_s) and delay_s >= 0):
             raise ValueError(f"sample stream: delay_s must be >= 0, got {delay_s}")
         self.delay_s = delay_s
         self._times: list[float] = []
-        self._points: list[np.ndarray] = []
+        self._points: list[npt.NDArray[np.float64]] = []
         self._initial = np.zeros(3) if initial_m is None else np.asarray(initial_m, float)
         self.rejected = 0
 
@@ -180,7 +183,7 @@ class SampleStream:
                 del self._points[:cut]
         return True
 
-    def target_m(self, t_s: float) -> np.ndarray:
+    def target_m(self, t_s: float) -> npt.NDArray[np.float64]:
         """(3,) the interpolated target at `t_s - delay_s` (held at the ends)."""
         if not self._times:
             return self._initial.copy()
@@ -228,9 +231,9 @@ class Jittered:
         # Three tremor components per axis between 8 and 12 Hz with random phases.
         self._freqs_hz = rng.uniform(8.0, 12.0, size=(3, 3))
         self._phases = rng.uniform(0.0, 2 * np.pi, size=(3, 3))
-        self._noise_chunks: dict[int, np.ndarray] = {}
+        self._noise_chunks: dict[int, npt.NDArray[np.float64]] = {}
 
-    def _noise(self, k: int) -> np.ndarray:
+    def _noise(self, k: int) -> npt.NDArray[np.float64]:
         chunk, i = divmod(k, self._CHUNK)
         block = self._noise_chunks.get(chunk)
         if block is None:
@@ -245,12 +248,12 @@ class Jittered:
             self._noise_chunks = {chunk: block}  # keep one chunk: memory stays bounded
         return block[i]
 
-    def tremor_m(self, t_s: float) -> np.ndarray:
+    def tremor_m(self, t_s: float) -> npt.NDArray[np.float64]:
         """(3,) the tremor alone at `t_s`."""
         amp = self.config.tremor_amplitude_m / 3.0
         return amp * np.sin(2 * np.pi * self._freqs_hz * t_s + self._phases).sum(axis=1)
 
-    def target_m(self, t_s: float) -> np.ndarray:
+    def target_m(self, t_s: float) -> npt.NDArray[np.float64]:
         """(3,) the inner target plus tremor, noise and outliers."""
         k = round(t_s / self.dt_s)
         return self.inner.target_m(t_s) + self.tremor_m(t_s) + self._noise(k)

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+import numpy.typing as npt
 from mcap.records import Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
@@ -75,7 +76,7 @@ def package_versions() -> dict[str, str]:
     return out
 
 
-def _floats(a: np.ndarray) -> list[float | None]:
+def _floats(a: npt.NDArray[np.float64]) -> list[float | None]:
     """A JSON list; non-finite entries become null (a replay reads them back as NaN)."""
     return [x if math.isfinite(x) else None for x in np.asarray(a, dtype=float).tolist()]
 
@@ -191,7 +192,7 @@ class Recording:
     events: list[tuple[int, Event]]
     truncated: bool
 
-    def array(self, key: str) -> np.ndarray:
+    def array(self, key: str) -> npt.NDArray[np.float64]:
         """A per-tick field as an array (null entries become NaN)."""
         return np.array(
             [[np.nan if x is None else x for x in np.atleast_1d(t[key])] for t in self.ticks],
