@@ -40,10 +40,12 @@ def config_from_dict(data: dict[str, Any], cls: type = Config, where: str = "con
 def _coerce(raw: Any, hint: Any, where: str) -> Any:
     """Converts `raw` to the annotated type, or raises naming `where`."""
     if dataclasses.is_dataclass(hint):
-        return config_from_dict(raw, hint, where)
+        return config_from_dict(raw, typing.cast(type, hint), where)  # a hint is a class here
     origin = typing.get_origin(hint)
     if origin in (types.UnionType, typing.Union):
-        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        args: list[Any] | tuple[Any, ...] = [
+            a for a in typing.get_args(hint) if a is not type(None)
+        ]
         if raw is None:
             return None
         return _coerce(raw, args[0], where)

@@ -31,7 +31,7 @@ from scipy import sparse
 
 if TYPE_CHECKING:
     from haptics.dynamics import SlaveDynamics
-    from haptics.estimation.stiffness_ekf import EkfConfig
+    from haptics.estimation.stiffness_ekf import ContactGeometry, EkfConfig, EkfState
     from scene.contact import ContactRecord
     from scene.materials import Material
     from scene.robots import RobotModel
@@ -171,8 +171,8 @@ class MpcSolver:
                 lower.append(np.full(n, -J.tau_max_nm[i] - J.tau_gravity_nm[i]) - b * g)
                 upper.append(np.full(n, J.tau_max_nm[i] - J.tau_gravity_nm[i]) - b * g)
         A = np.vstack(rows)
-        lower = np.concatenate(lower)
-        upper = np.concatenate(upper)
+        lower_bound = np.concatenate(lower)
+        upper_bound = np.concatenate(upper)
         t0 = time.perf_counter()
         P_csc = sparse.csc_matrix(np.triu(P))
         A_csc = sparse.csc_matrix(A)
@@ -183,8 +183,8 @@ class MpcSolver:
                 P_csc,
                 q,
                 A_csc,
-                lower,
-                upper,
+                lower_bound,
+                upper_bound,
                 verbose=False,
                 # 1e-6 on depths of millimetres; the iteration cap bounds the solve's time (the
                 # default 4000 iterations made the p99 9 ms), warm starts carry the last plan.
@@ -196,7 +196,7 @@ class MpcSolver:
             )
             self._solver, self._nnz = solver, (P_csc.nnz, A_csc.nnz)
         else:  # the same sparsity every period: update the numbers, keep the factorisation's
-            solver.update(Px=P_csc.data, Ax=A_csc.data, q=q, l=lower, u=upper)
+            solver.update(Px=P_csc.data, Ax=A_csc.data, q=q, l=lower_bound, u=upper_bound)
         result = solver.solve(raise_error=False)  # a failure is handled below
         self.solve_us.append(1e6 * (time.perf_counter() - t0))
         x = result.x
@@ -275,9 +275,9 @@ class ContactEstimator:
         self.data = robot.model.createData()
         self.rng = np.random.default_rng(seed)
         self.omega = 2.0 * math.pi * joint_bandwidth_hz
-        self.geometry = None
-        self.state = None
-        self.material = None
+        self.geometry: ContactGeometry | None = None
+        self.state: EkfState | None = None
+        self.material: Material | None = None
 
     def update(
         self,
@@ -299,6 +299,8 @@ class ContactEstimator:
             return
         if tau_prev is None:
             return
+        # The first contact set the geometry and the state; every later tick has a sensed record.
+        assert sensed is not None and self.state is not None
         cfg = self.ekf_config
         J = dyn.J[:3]
         tau_ext = J.T @ sensed.force_world_n + cfg.obs_tau_std_nm * self.rng.standard_normal(
