@@ -12,7 +12,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from scene._urdf_panda import panda_urdf_path
-from scene._urdf_tx60l import TOOL_RADIUS_M
+from scene._urdf_tx60l import TOOL_RADIUS_M as TOOL_RADIUS_M  # re-exported
 from scene._urdf_tx60l import URDF_PATH as TX60L_URDF_PATH
 from scene.config import RobotConfig
 from scene.errors import RobotFileError, UnknownRobotError

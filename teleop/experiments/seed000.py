@@ -27,7 +27,13 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from haptics.estimation.stiffness_ekf import ContactGeometry, EkfConfig, ekf_init, ekf_step
+from haptics.estimation.stiffness_ekf import (
+    ContactGeometry,
+    EkfConfig,
+    EkfState,
+    ekf_init,
+    ekf_step,
+)
 from scene.config import SEED000_MATERIALS, RobotConfig
 from scene.materials import get_material, linearised_hertz_stiffness_n_per_m
 from scene.robots import RobotModel, load_robot
@@ -91,8 +97,8 @@ def _press_and_estimate(
     data = robot.model.createData()
     steps = round(duration / config.scene.dt_s)
     t_est, k_est, k_std, forces, k_true = [], [], [], [], []
-    state = None
-    geometry = None
+    state: EkfState | None = None
+    geometry: ContactGeometry | None = None
     with Session(config, source=path, robot=robot) as session:
         h = session.dt_s
         for _ in range(steps):
@@ -120,6 +126,7 @@ def _press_and_estimate(
                 robot.nq
             )
             q_meas = q_next + ekf_config.obs_q_std_rad * rng.standard_normal(robot.nq)
+            assert state is not None  # made with the geometry
             state = ekf_step(
                 state, robot, data, snap.tau_nm, q_meas, tau_ext, geometry, ekf_config, h
             )
@@ -306,10 +313,11 @@ def run_palpation(
         model, config, end_s, EkfConfig(k_walk=0.01), seed=7, schedule=list(phases[1:])
     )
     t, k = series["t_s"], series["k"]
-    rows = []
+    rows: list[dict[str, Any]] = []
     bounds = [*(p[0] for p in phases), end_s]
     for (start, material), end in zip(phases, bounds[1:], strict=True):
         sim = simulated_stiffness_n_per_m(config, material, model.tool_radius_m)
+        assert sim is not None, f"seed000-palpation: {material} is not a soft material"
         in_phase = (t >= start) & (t < end)
         late = in_phase & (t >= end - 2.0)
         estimate = float(np.median(k[late]))
@@ -552,7 +560,13 @@ def run_continuous(
         raise ValueError(f"seed000-continuous: runs must be >= 1, got {runs}")
     model = load_robot(RobotConfig(name=robot))
     total = len(methods) * len(forces_n) * runs
-    table, fluct, impact, approach, error, solve, traces = [], {}, {}, {}, {}, [], {}
+    table: list[dict[str, Any]] = []  # Table 3's rows
+    fluct: dict[str, float] = {}
+    impact: dict[str, float] = {}
+    approach: dict[str, float] = {}
+    error: dict[str, list[float]] = {}
+    solve: list[float] = []
+    traces: dict[tuple[str, float], dict[str, Any]] = {}
     done = 0
     for method in methods:
         for f_des in forces_n:

@@ -24,7 +24,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 
@@ -49,7 +49,14 @@ from teleop.experiments.seed002_dataset import (
 )
 from teleop.experiments.seed002_sim import PERTURBATION_START_S
 
-PAPER = {
+
+class _PaperFigures(TypedDict):
+    accuracy_random_split: float
+    tracking_error_cm: dict[str, float]
+    unseen_conditions_accuracy_drop: str
+
+
+PAPER: _PaperFigures = {
     "accuracy_random_split": 0.99,
     "tracking_error_cm": {"nominal": 1.5, "perturbed": 3.0},
     "unseen_conditions_accuracy_drop": "12-15 %",

@@ -124,7 +124,7 @@ class DatasetSpec:
             )
         if not self.materials or not self.paths or not self.perturbations:
             raise ValueError("seed002 dataset: needs at least one material, path and condition")
-        specs = []
+        specs: list[RunSpec] = []
         for material in self.materials:
             for path in self.paths:
                 for perturbed in self.perturbations:
@@ -211,15 +211,14 @@ def write_dataset(
 
     runs = spec.runs()
     out_dir.mkdir(parents=True, exist_ok=True)
-    schema = pa.schema(
-        [
-            ("run_id", pa.int32()),
-            ("material", pa.string()),
-            ("path", pa.string()),
-            ("perturbed", pa.bool_()),
-            *((name, pa.float32()) for name in (*REFERENCE_COLUMNS, *SIGNAL_COLUMNS)),
-        ]
-    )
+    fields: list[tuple[str, pa.DataType]] = [
+        ("run_id", pa.int32()),
+        ("material", pa.string()),
+        ("path", pa.string()),
+        ("perturbed", pa.bool_()),
+        *((name, pa.float32()) for name in (*REFERENCE_COLUMNS, *SIGNAL_COLUMNS)),
+    ]
+    schema = pa.schema(fields)
     # Written under a temporary name and renamed: a cut-off run leaves no half dataset.
     tmp = out_dir / (DATASET_FILE + ".partial")
     n_rows = 0
