@@ -7,7 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from teleop.config import WebConfig
-from teleop.engine.loop import EngineConfig, field
+from teleop.engine import EngineConfig
 from teleop.record.scripted import load_script
 from web.app import TeleopApp
 from web.browser import free_port
@@ -28,7 +28,7 @@ def test_a_script_played_into_the_page_presses_the_block() -> None:
         deadline = time.monotonic() + 20.0
         pressed = 0.0
         while time.monotonic() < deadline and pressed < 5.0:
-            pressed = max(pressed, float(field(app.engine.snapshot(), "normal_force_n")[0]))
+            pressed = max(pressed, app.engine.snapshot().normal_force_n)
             time.sleep(0.02)
         assert pressed >= 5.0, "the scripted press never reached the block"
         assert not app.state()["held"]  # the script's 20 Hz targets keep the watchdog quiet

@@ -27,7 +27,7 @@ def app():
     from dataclasses import replace
 
     from teleop.config import Config, WebConfig
-    from teleop.engine.loop import EngineConfig
+    from teleop.engine import EngineConfig
     from tests._host import ignoring_host_pauses
     from web.app import TeleopApp
 
@@ -104,11 +104,9 @@ def test_add_obstacle_rescans_and_the_page_shows_the_new_cloud(app, page) -> Non
 
 def test_the_assist_switch_turns_on_the_hybrid_controller(app, page) -> None:
     """The Normal-force assist checkbox rebuilds the engine's session with 001's controller."""
-    from teleop.engine.loop import field
-
     page.get_by_role("checkbox", name="Assist").click()
     wait_until(
-        lambda: field(app.engine.snapshot(), "controller_mode")[0] == 1.0,
+        lambda: app.engine.snapshot().controller_mode == "hybrid_force",
         60,
         "the hybrid controller in the engine",
     )

@@ -37,7 +37,7 @@ def _app(host: str):
     import warnings
 
     from teleop.config import Config, WebConfig
-    from teleop.engine.loop import EngineConfig
+    from teleop.engine import EngineConfig
     from web.app import TeleopApp
 
     config = replace(Config(), web=WebConfig(host, free_port()))
@@ -68,16 +68,14 @@ def test_control_needs_the_token_and_watchers_cannot_command(tmp_path: Path) -> 
             ctx_b = launch(pw, tmp_path / "b")
             b = open_page(ctx_b, app)
             refused = app.refused_gui
-            rebuilds = app.engine.snapshot().copy()
+            rebuilds = app.engine.snapshot().rebuilds
             # The status lines above it change height four times a second, so the button never
             # holds still for Playwright's click; the DOM click reaches the same handler.
             b.get_by_role("button", name="Reset").dispatch_event("click")
             wait_until(lambda: app.refused_gui > refused, 10, "the watcher's Reset refused")
             assert app.intent.controller == controller
-            from teleop.engine.loop import field
-
             a.wait_for_timeout(500)
-            assert field(app.engine.snapshot(), "rebuilds")[0] == field(rebuilds, "rebuilds")[0]
+            assert app.engine.snapshot().rebuilds == rebuilds
             assert "does not hold control" in app.notice
             ctx_b.close()
             ctx_a.close()
@@ -86,7 +84,7 @@ def test_control_needs_the_token_and_watchers_cannot_command(tmp_path: Path) -> 
 
 
 def test_an_engine_crash_shows_a_restart_button(tmp_path: Path) -> None:
-    from teleop.engine.loop import field
+    from teleop.engine import Record
     from teleop.record.recording import read_recording
 
     app = _app("127.0.0.1")
@@ -95,8 +93,8 @@ def test_an_engine_crash_shows_a_restart_button(tmp_path: Path) -> None:
             ctx = launch(pw, tmp_path / "profile")
             page = open_page(ctx, app)
             path = tmp_path / "crash.mcap"
-            app.engine.send("record", str(path))
-            wait_until(lambda: field(app.engine.snapshot(), "recording")[0] == 1.0, 30, "recording")
+            app.engine.send(Record(str(path)))
+            wait_until(lambda: app.engine.snapshot().recording, 30, "recording")
             page.wait_for_timeout(1500)  # a second flushed to the file
             os.kill(app.engine.process.pid, signal.SIGKILL)
             wait_until(lambda: "engine failed" in page.inner_text("body"), 15, "the failure shown")
@@ -104,8 +102,8 @@ def test_an_engine_crash_shows_a_restart_button(tmp_path: Path) -> None:
             restart.click()
             wait_until(lambda: app.engine_restarts == 1, 60, "the restart")
             wait_until(lambda: app.engine.alive() and app.engine.poll_error() is None, 30, "alive")
-            step = field(app.engine.snapshot(), "step")[0]
-            wait_until(lambda: field(app.engine.snapshot(), "step")[0] > step + 100, 10, "ticking")
+            step = app.engine.snapshot().step
+            wait_until(lambda: app.engine.snapshot().step > step + 100, 30, "ticking")
             wait_until(lambda: "engine failed" not in page.inner_text("body"), 15, "cleared")
             ctx.close()
         recording = read_recording(path)  # what the killed engine wrote stays readable

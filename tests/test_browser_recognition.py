@@ -47,7 +47,7 @@ def model(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_the_page_names_the_steel_block(model: Path, tmp_path: Path) -> None:
     from teleop.config import RecognitionConfig, WebConfig
-    from teleop.engine.loop import EngineConfig, field
+    from teleop.engine import EngineConfig
     from teleop.record.scripted import load_script
     from tests._host import ignoring_host_pauses
     from web.app import TeleopApp
@@ -71,7 +71,7 @@ def test_the_page_names_the_steel_block(model: Path, tmp_path: Path) -> None:
             text = page.inner_text("body")
             line = next(s for s in text.splitlines() if "surface recognition" in s)
             assert " ms (p99 " in line, line  # the latency is shown with the guess
-            assert field(app.engine.snapshot(), "surface_predictions")[0] > 0
+            assert app.engine.snapshot().surface_predictions > 0
             ctx.close()
     finally:
         app.stop()

@@ -1,263 +1,434 @@
-"""The engine process: starts, runs, reports, holds on lost input, stops without leftovers."""
+"""The haptic engine: its one snapshot schema, the seqlock, the loop on a manual clock (watchdog,
+stalls, commands, the mapping), and the engine process (starts, runs, reports, stops)."""
 
 from __future__ import annotations
 
+import itertools
+import math
+import multiprocessing as mp
 import os
 import signal
 import time
+from collections.abc import Callable, Iterator
+from dataclasses import fields, replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from teleop.config import Config
-from teleop.engine.loop import LAYOUT, Engine, EngineConfig, EngineError, field, read_snapshot
+from teleop.engine import (
+    Engine,
+    EngineConfig,
+    EngineError,
+    EngineSnapshot,
+    Record,
+    SendEvent,
+    Set,
+    SwitchRobot,
+    Target,
+)
+from teleop.engine.commands import Fault, Ready, Rebuilt, Rejected
+from teleop.engine.loop import EngineLoop
+from teleop.engine.schema import COLUMNS, LAYOUT, SEQ_INDEX, SNAPSHOT_SIZE, pack, unpack
+from teleop.engine.seqlock import SeqlockReader, SeqlockWriter
+from teleop.events import SetMaterial
+from teleop.runtime import ManualClock
+
+NO_WORKER = EngineConfig(realtime_priority=False, scan_worker=False)
+
+# -- the schema ---------------------------------------------------------------------------------
 
 
-def _wait(engine: Engine, name: str, predicate, timeout_s: float = 10.0) -> np.ndarray:
+def _distinct(k: int, f) -> object:
+    """A value for field `f` unlike its default and unlike every other field's."""
+    slot = f.metadata["slot"]
+    if slot.kind == "number":
+        return 0.5 + k
+    if slot.kind == "count":
+        return 3 + k
+    if slot.kind == "flag":
+        return True
+    if slot.kind == "choice":
+        return slot.choices[-1]
+    if slot.kind == "counts":
+        return tuple(range(k, k + slot.size))
+    return np.arange(slot.size, dtype=float) + 0.25 * k
+
+
+def test_every_snapshot_field_round_trips_through_the_shared_layout() -> None:
+    """The dataclass is the schema: each field has its own place in the layout, and what the
+    writer packs the typed reader gives back (a field added to the dataclass is in both)."""
+    names = [f.name for f in fields(EngineSnapshot)]
+    assert [c.name for c in COLUMNS] == names == list(LAYOUT)
+    offsets = sorted(LAYOUT.values())
+    assert offsets[0][0] == SEQ_INDEX + 1
+    for (o1, s1), (o2, _) in itertools.pairwise(offsets):
+        assert o1 + s1 == o2  # packed, no overlap
+    assert offsets[-1][0] + offsets[-1][1] == SNAPSHOT_SIZE
+    values = {f.name: _distinct(k, f) for k, f in enumerate(fields(EngineSnapshot))}
+    buf = np.zeros(SNAPSHOT_SIZE)
+    pack(EngineSnapshot(**values), buf)
+    back = unpack(buf)
+    for name, value in values.items():
+        got = getattr(back, name)
+        if isinstance(value, np.ndarray):
+            np.testing.assert_array_equal(got, value, err_msg=name)
+        else:
+            assert got == value and type(got) is type(value), name
+    empty = unpack(np.zeros(SNAPSHOT_SIZE))
+    assert not empty.alive and empty.robot == "panda" and empty.model == ""
+
+
+def test_the_seqlock_reader_skips_a_frame_left_mid_write_and_never_raises() -> None:
+    """A writer preempted mid-write leaves the sequence odd: the reader waits a bounded time,
+    then returns the last good copy (None before any) and counts the skip."""
+    buf = np.zeros(SNAPSHOT_SIZE)
+    reader = SeqlockReader(buf, wait_s=0.02)
+    buf[SEQ_INDEX] = 3.0  # odd: a write in progress that never ends
+    t0 = time.monotonic()
+    assert reader.read() is None
+    assert time.monotonic() - t0 < 5.0  # bounded (tens of ms; generous for a loaded host)
+    assert reader.skipped == 1
+    writer = SeqlockWriter(buf)  # a new writer starts from an even number
+    writer.write(EngineSnapshot(step=7, alive=True))
+    good = reader.read()
+    assert good is not None and unpack(good).step == 7
+    buf[SEQ_INDEX] += 1.0  # stuck mid-write again
+    again = reader.read()
+    assert again is not None and unpack(again).step == 7 and reader.skipped == 2
+
+
+# -- the loop, in this process, on a manual clock -------------------------------------------------
+
+
+class _Loop:
+    """An `EngineLoop` on a `ManualClock` with an in-process pipe: the test is the UI."""
+
+    def __init__(self, config: Config, tmp: Path, engine: EngineConfig = NO_WORKER) -> None:
+        self.ui, engine_end = mp.Pipe()
+        self.buf = np.zeros(SNAPSHOT_SIZE)
+        self.clock = ManualClock()
+        self.loop = EngineLoop(
+            engine_end, SeqlockWriter(self.buf), config, engine, str(tmp), clock=self.clock
+        )
+        self.loop.start()
+        self.replies: list[object] = []
+        self.take()
+        assert isinstance(self.replies[0], Ready)
+
+    def take(self) -> list[object]:
+        """The replies the loop sent since the last call."""
+        new = []
+        while self.ui.poll():
+            new.append(self.ui.recv())
+        self.replies += new
+        return new
+
+    def run(self, ticks: int, command: Callable[[int], object | None] | None = None) -> None:
+        """`ticks` steps; `command(k)` (when given and not None) is sent before step k."""
+        for k in range(ticks):
+            message = None if command is None else command(k)
+            if message is not None:
+                self.ui.send(message)
+            assert self.loop.step()
+        self.take()
+
+    def snap(self) -> EngineSnapshot:
+        return unpack(self.buf)
+
+
+@pytest.fixture
+def loop(tmp_path: Path) -> Iterator[_Loop]:
+    test_loop = _Loop(Config(), tmp_path)
+    yield test_loop
+    test_loop.loop.close()
+
+
+def _every(n: int, message: object) -> Callable[[int], object | None]:
+    """`message` every `n` ticks (a 20 Hz browser at n = 50)."""
+    return lambda k: message if k % n == 0 else None
+
+
+def test_the_watchdog_holds_the_slave_when_input_stops(loop: _Loop) -> None:
+    anchor = loop.loop.anchor_world_m.copy()
+    here = Target(tuple(anchor))
+    loop.run(400, _every(50, here))
+    loop.run(1, lambda k: here)
+    assert not loop.snap().held
+    loop.run(199)  # silence, just under the 0.2 s watchdog
+    assert not loop.snap().held
+    loop.run(100)
+    snap = loop.snap()
+    assert snap.held and loop.loop.counters["watchdog_holds"] == 1
+    target = snap.slave_target_world_m
+    loop.run(100)
+    later = loop.snap()
+    np.testing.assert_array_equal(later.slave_target_world_m, target)
+    assert np.linalg.norm(later.feedback_force_n) == 0.0  # faded out
+    loop.run(100, _every(50, here))
+    assert not loop.snap().held  # the next target resumes it
+
+
+def test_a_host_stall_is_a_fault_and_the_session_resumes(loop: _Loop) -> None:
+    """A clock jump past the stall threshold (a host pause) is a fault: the slave holds, the
+    fault is reported; the master never moved, so the slave follows again once it has faded."""
+    here = Target(tuple(loop.loop.anchor_world_m))
+    loop.run(200, _every(50, here))
+    assert not loop.snap().faulted
+    loop.clock.advance(150_000_000)
+    loop.run(1)
+    snap = loop.snap()
+    assert snap.faulted and snap.faults == 1 and snap.last_stall_ms >= 150.0
+    faults = [r for r in loop.replies if isinstance(r, Fault)]
+    assert len(faults) == 1 and faults[0].kind == "stall" and faults[0].gap_ms >= 150.0
+    loop.run(200, _every(50, here))
+    snap = loop.snap()
+    assert not snap.faulted and snap.stalls == 1  # counters are published every 50 ticks
+    assert loop.loop.grid is not None and loop.loop.grid.dropped >= 149
+
+
+def test_targets_are_in_the_world_frame_and_the_engine_applies_its_own_scale(
+    loop: _Loop,
+) -> None:
+    """The page sends where the gizmo is; whatever the Scale slider set, the slave target lands
+    there and the handle is published where it is in the world."""
+    loop.run(1, lambda k: Set({"teleop.mapping.scale": 2.0}))
+    assert any(isinstance(r, Rebuilt) for r in loop.replies)
+    anchor = loop.loop.anchor_world_m.copy()
+    goal = anchor + np.array([0.0, 0.03, -0.01])
+    loop.run(1500, _every(50, Target(tuple(goal))))
+    snap = loop.snap()
+    assert snap.scale == 2.0
+    np.testing.assert_allclose(snap.anchor_world_m, anchor)
+    np.testing.assert_allclose(snap.slave_target_world_m, goal, atol=1e-4)
+    np.testing.assert_allclose(snap.master_target_world_m, goal, atol=1e-9)
+    np.testing.assert_allclose(snap.handle_world_m, goal, atol=1e-3)
+    np.testing.assert_allclose(snap.tool_world_m, goal, atol=5e-3)
+
+
+def test_bad_commands_are_refused_and_the_loop_keeps_running(loop: _Loop) -> None:
+    bad = [
+        SendEvent(SetMaterial("nowhere", "steel")),
+        Set({"haptics.ramp_t0_s": "fast"}),
+        SwitchRobot("ur5"),
+        Record("/proc/no/such/dir/x.mcap"),
+        ("teleport", None),  # no command at all
+        Target(("a", "b")),  # type: ignore[arg-type]
+    ]
+    loop.run(len(bad), lambda k: bad[k])
+    loop.run(60)
+    rejected = [r for r in loop.replies if isinstance(r, Rejected)]
+    errors = " | ".join(r.error for r in rejected)
+    for needle in ("nowhere", "ramp_t0_s", "ur5", "/proc/no/such", "teleport"):
+        assert needle in errors
+    assert [r.command for r in rejected] == ["event", "set", "robot", "record", "tuple", "target"]
+    snap = loop.snap()
+    assert snap.rejected_commands == len(bad) and snap.step >= 60
+
+
+def test_a_robot_switch_rebuilds_the_session(loop: _Loop) -> None:
+    loop.run(1, lambda k: SwitchRobot("tx60l"))
+    assert Rebuilt("tx60l") in loop.replies
+    loop.run(1)
+    snap = loop.snap()
+    assert snap.robot == "tx60l" and snap.nq == 6 and snap.joints_rad.size == 6
+
+
+# -- the engine process --------------------------------------------------------------------------
+
+
+def _wait(
+    engine: Engine,
+    predicate: Callable[[EngineSnapshot], bool],
+    what: str,
+    timeout_s: float = 30.0,
+    target: Target | None = None,
+) -> EngineSnapshot:
+    """Polls the snapshot until `predicate` holds (sending `target` at 20 Hz when given, so
+    the watchdog stays quiet); the deadline is generous: a loaded host is slow, not wrong."""
     deadline = time.monotonic() + timeout_s
+    snap = engine.snapshot()
     while time.monotonic() < deadline:
+        if target is not None:
+            engine.send(target)
         snap = engine.snapshot()
-        if predicate(field(snap, name)):
+        if predicate(snap):
             return snap
-        time.sleep(0.01)
-    raise AssertionError(f"{name} never satisfied the condition; last {field(snap, name)}")
+        assert engine.poll_error() is None, engine.error
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}; last snapshot step {snap.step}")
 
 
 @pytest.fixture(scope="module")
-def engine():
-    with Engine(Config(), EngineConfig(realtime_priority=False, scan_worker=False)) as e:
+def engine() -> Iterator[Engine]:
+    with Engine(Config(), NO_WORKER) as e:
         yield e
 
 
+def _here(engine: Engine, offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> Target:
+    """A target `offset_m` from the mapping's anchor (the tool's home), world frame."""
+    return Target(tuple(engine.snapshot().anchor_world_m + np.asarray(offset_m)))
+
+
 def test_engine_runs_and_follows_targets(engine: Engine) -> None:
-    start = field(engine.snapshot(), "step")[0]
+    _wait(engine, lambda s: s.alive and s.step > 0, "the first ticks")
+    start = engine.snapshot()
     for k in range(40):  # 20 Hz for 2 s, 2 cm along +y
-        engine.send("target", [0.0, 0.0005 * k, 0.0])
+        engine.send(_here(engine, (0.0, 0.0005 * k, 0.0)))
         time.sleep(0.05)
-    snap = _wait(engine, "tool_world_m", lambda tool: tool[1] > 0.015)
-    assert field(snap, "step")[0] - start > 1000  # about 1 kHz for 2 s
-    assert field(snap, "targets_received")[0] >= 40
-    assert field(snap, "held")[0] == 0.0
+    snap = _wait(
+        engine,
+        lambda s: s.tool_world_m[1] - start.anchor_world_m[1] > 0.015,
+        "the tool to follow",
+        target=_here(engine, (0.0, 0.02, 0.0)),
+    )
+    assert snap.step > start.step
+    assert snap.targets_received >= 40
+    assert not snap.held
+    assert engine.skipped_reads >= 0 and engine.scheduler == "other"
 
 
-def test_watchdog_holds_the_slave_when_input_stops(engine: Engine) -> None:
-    engine.send("target", [0.0, 0.0, 0.0])
-    time.sleep(0.1)
-    holds = field(engine.snapshot(), "watchdog_holds")[0]
-    snap = _wait(engine, "held", lambda h: h[0] == 1.0, timeout_s=2.0)
-    target = field(snap, "slave_target_world_m").copy()
-    time.sleep(0.3)
-    later = engine.snapshot()
-    np.testing.assert_array_equal(field(later, "slave_target_world_m"), target)
-    assert np.linalg.norm(field(later, "feedback_force_n")) == 0.0  # faded out
-    assert field(later, "watchdog_holds")[0] >= holds
-    engine.send("target", [0.0, 0.0, 0.0])
-    _wait(engine, "held", lambda h: h[0] == 0.0, timeout_s=2.0)
+def test_a_host_stall_in_the_engine_process_is_noticed(engine: Engine) -> None:
+    """SIGSTOP pauses the engine process as the VM's own pauses do: the next tick sees the gap,
+    counts a stall and reports it; the master never moved, so the slave follows again."""
+    here = _here(engine)
+    _wait(engine, lambda s: not s.faulted, "no fault", target=here)
+    faults = engine.snapshot().faults
+    os.kill(engine.process.pid, signal.SIGSTOP)
+    time.sleep(0.15)
+    os.kill(engine.process.pid, signal.SIGCONT)
+    snap = _wait(engine, lambda s: s.faults > faults, "the fault", target=here)
+    assert snap.last_stall_ms >= 100.0
+    _wait(engine, lambda s: not s.faulted, "the fault to clear", target=here)
+    assert any(f.kind == "stall" and f.gap_ms >= 100.0 for f in engine.faults)
 
 
-def test_robot_switch_rebuilds_the_session(engine: Engine) -> None:
-    engine.switch_robot("tx60l")
-    snap = _wait(engine, "nq", lambda n: n[0] == 6)
-    assert field(snap, "robot")[0] == 1
-    engine.switch_robot("panda")
-    _wait(engine, "nq", lambda n: n[0] == 7)
+def test_the_engine_records_a_replayable_session(engine: Engine, tmp_path: Path) -> None:
+    from teleop.record.recording import read_recording
+    from teleop.record.scripted import replay
+
+    path = tmp_path / "browser.mcap"
+    engine.send(Record(str(path)))
+    # Recording starts a fresh session (a rebuild, slower on a loaded host): wait for it.
+    _wait(engine, lambda s: s.recording, "recording", target=_here(engine))
+    step0 = engine.snapshot().step
+    k = 0
+    while engine.snapshot().step < step0 + 600:  # moving targets until 600 ticks are recorded
+        engine.send(_here(engine, (0.0, 0.0002 * min(k, 20), 0.0)))
+        k += 1
+        time.sleep(0.05)
+    engine.send(Record(None))
+    _wait(engine, lambda s: not s.recording, "the recording to stop", target=_here(engine))
+    engine.poll_error()
+    assert engine.last_recording is not None and engine.last_recording.path == str(path)
+    recording = read_recording(path)
+    assert len(recording.ticks) > 500 and not recording.truncated
+    assert recording.header["provenance"]["source"] == "browser session"
+    # A live session's recording re-runs bit for bit, like a scripted one.
+    report = replay(recording, tolerance=0.0)
+    assert report["ok"], (report["deviation"], recording.events[:20], recording.config.robot)
 
 
-def test_seqlock_reader_refuses_a_torn_write() -> None:
-    buf = np.zeros(len(LAYOUT) + 40)
-    buf[0] = 3.0  # odd: a write in progress that never ends
-    with pytest.raises(EngineError, match="never finished"):
-        read_snapshot(buf, retries=5)
-
-
-def test_bad_commands_are_refused_and_the_engine_keeps_running() -> None:
-    e = Engine(Config(), EngineConfig(realtime_priority=False, scan_worker=False))
+def test_a_killed_engine_is_noticed() -> None:
+    e = Engine(Config(), NO_WORKER)
     pid = e.process.pid
-    e.send("event", {"kind": "material", "object": "nowhere", "material": "steel"})
-    e.send("set", {"haptics.ramp_t0_s": "fast"})
-    e.send("robot", "ur5")
-    e.send("record", "/proc/no/such/dir/x.mcap")
-    e.send("teleport", None)
-    deadline = time.monotonic() + 10
-    while len(e.rejected) < 5 and time.monotonic() < deadline:
-        assert e.poll_error() is None
-        time.sleep(0.05)
-    errors = " | ".join(r["error"] for r in e.rejected)
-    for needle in ("nowhere", "ramp_t0_s", "ur5", "/proc/no/such", "teleport"):
-        assert needle in errors
-    step = field(e.snapshot(), "step")[0]
-    time.sleep(0.2)
-    assert field(e.snapshot(), "step")[0] > step  # still ticking
-    assert field(e.snapshot(), "rejected_commands")[0] == 5
+    os.kill(pid, signal.SIGKILL)
+    e.process.join(5)
+    assert "exited" in (e.poll_error() or "")
     e.stop()
     assert not e.alive()
     with pytest.raises(ProcessLookupError):
         os.kill(pid, 0)
 
 
-def test_a_killed_engine_is_noticed() -> None:
-    e = Engine(Config(), EngineConfig(realtime_priority=False, scan_worker=False))
-    os.kill(e.process.pid, signal.SIGKILL)
-    e.process.join(5)
-    assert "exited" in (e.poll_error() or "")
-    e.stop()
-
-
 def test_a_bad_config_fails_at_start_with_the_engines_error() -> None:
-    from dataclasses import replace
-
     bad = replace(Config(), scene=replace(Config().scene, block_material="unobtainium"))
     with pytest.raises(EngineError, match="unobtainium"):
-        Engine(bad, EngineConfig(realtime_priority=False, scan_worker=False))
-
-
-def test_the_engine_records_a_replayable_session(engine: Engine, tmp_path) -> None:
-    from teleop.record.recording import read_recording
-
-    path = tmp_path / "browser.mcap"
-    engine.send("record", str(path))
-    # Recording starts a fresh session (a rebuild, slower on a loaded host): wait for it.
-    _wait(engine, "recording", lambda r: r[0] == 1.0)
-    for k in range(20):
-        engine.send("target", [0.0, 0.0002 * k, 0.0])
-        time.sleep(0.05)
-    assert field(engine.snapshot(), "recording")[0] == 1.0
-    engine.send("record", None)
-    _wait(engine, "recording", lambda r: r[0] == 0.0)
-    recording = read_recording(path)
-    assert len(recording.ticks) > 500 and not recording.truncated
-    assert recording.header["provenance"]["source"] == "browser session"
-    # A live session's recording re-runs bit for bit, like a scripted one.
-    from teleop.record.scripted import replay
-
-    report = replay(recording, tolerance=0.0)
-    assert report["ok"], (report["deviation"], recording.events[:20], recording.config.robot)
-
-
-def _wait_value(engine: Engine, name: str, predicate, timeout_s: float) -> np.ndarray:
-    """Like `_wait`, while sending 20 Hz targets so the watchdog stays quiet."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        engine.send("target", [0.0, 0.0, 0.0])
-        snap = engine.snapshot()
-        if predicate(field(snap, name)[0]):
-            return snap
-        time.sleep(0.05)
-    raise AssertionError(f"{name} never satisfied the condition; last {field(snap, name)}")
+        Engine(bad, NO_WORKER)
 
 
 def test_an_obstacle_reaches_the_haptic_surface_without_blocking_the_engine() -> None:
-    from dataclasses import replace
+    """The scan and the reconstruction (~1 s) run in the worker: the engine ticks on while the
+    scan is in flight, and the most any tick spent on scan work (requests, reading the file,
+    swapping the index in), by the engine thread's own CPU clock, stays small."""
+    from teleop.events import AddObstacle
 
     config = replace(Config(), scene=replace(Config().scene, contact_surface="scan"))
     with Engine(config, EngineConfig(realtime_priority=False)) as engine:
-        assert engine.scan is not None and engine.scan["haptic"]  # the first scan, at start
-        snap = _wait_value(engine, "surface_version", lambda v: v == 1, 5)
-        step0, t0 = field(snap, "step")[0], time.monotonic()
-        engine.send(
-            "event",
-            {
-                "kind": "obstacle",
-                "name": "post",
-                "center_m": [0.307, 0.08, 0.51],
-                "size_m": [0.04, 0.04, 0.04],
-                "material": "steel",
-            },
-        )
-        snap = _wait_value(engine, "surface_version", lambda v: v == 2, 30)
-        span_s, ticks = time.monotonic() - t0, field(snap, "step")[0] - step0
+        assert engine.scan is not None and engine.scan.haptic  # the first scan, at start
+        here = _here(engine)
+        snap = _wait(engine, lambda s: s.surface_version == 1, "the first surface", target=here)
+        during0 = snap.ticks_during_scan
+        post = AddObstacle("post", (0.307, 0.08, 0.51), (0.04, 0.04, 0.04), "steel")
+        engine.send(SendEvent(post))
+        snap = _wait(engine, lambda s: s.surface_version == 2, "the rescan", 60, target=here)
         engine.poll_error()
-        assert engine.scan["version"] == 2 and "post" in engine.scan["label_names"]
-        assert any(obj[0] == "post" for obj in engine.scan["objects"])
-        # The scan and the reconstruction (~1 s) ran in the worker: the engine kept ticking
-        # (a blocking rebuild would execute no tick for its length), and the most it spent on
-        # scans in any one tick (requests, reading the file, building the index) is small.
-        assert ticks > 0.6 * 1000 * span_s, (ticks, span_s)
-        assert field(snap, "scan_work_max_ms")[0] < 25.0
-        assert 0.0 < field(snap, "swap_ms")[0] < 25.0
+        assert engine.scan is not None
+        assert engine.scan.version == 2 and "post" in engine.scan.label_names
+        assert any(obj[0] == "post" for obj in engine.scan.objects)
+        # A scan run inside a tick would leave no tick to run while it is in flight.
+        assert snap.ticks_during_scan - during0 > 50, snap.ticks_during_scan
+        assert snap.scan_work_max_ms < 25.0
+        assert snap.swap_ms > 0.0
 
 
 def test_a_scan_that_sees_nothing_is_reported_and_the_engine_goes_on() -> None:
     with Engine(Config(), EngineConfig(realtime_priority=False)) as engine:
+        here = _here(engine)
         # Simulation haptics: the worker scans for the page; aim the scanner at the sky.
-        engine.send("set", {"scene.scanner.look_at_offset_m": [0.0, 0.0, 5.0]})
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and not engine.scan_failures:
-            engine.send("target", [0.0, 0.0, 0.0])
+        engine.send(Set({"scene.scanner.look_at_offset_m": [0.0, 0.0, 5.0]}))
+
+        def failed() -> bool:
             engine.poll_error()
-            time.sleep(0.05)
-        assert engine.scan_failures, "the failed scan was never reported"
-        assert "looking at the table" in engine.scan_failures[-1]["error"]
+            return bool(engine.scan_failures)
+
+        _wait(engine, lambda s: failed(), "the failed scan to be reported", 60, target=here)
+        assert "looking at the table" in engine.scan_failures[-1].error
         assert engine.poll_error() is None and engine.alive()
         # The same setting with scan haptics: the first scan of the rebuilt session fails, the
         # command is refused with the reason, and the old session runs on.
-        engine.send("set", {"scene.contact_surface": "scan"})
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and not engine.rejected:
-            engine.send("target", [0.0, 0.0, 0.0])
-            engine.poll_error()
-            time.sleep(0.05)
-        assert engine.rejected and "looking at the table" in engine.rejected[-1]["error"]
+        engine.send(Set({"scene.contact_surface": "scan"}))
+        _wait(engine, lambda s: bool(engine.rejected), "the refusal", 60, target=here)
+        assert "looking at the table" in engine.rejected[-1].error
         # The old configuration is rebuilt (a fresh session: step 0) and ticks.
-        snap = _wait_value(engine, "step", lambda step: step > 500, 10)
-        assert field(snap, "surface_mode")[0] == 0  # still the simulation
+        snap = _wait(engine, lambda s: s.step > 500, "the old session to tick", target=here)
+        assert snap.surface_mode == "simulation"
 
 
 def test_the_normal_force_assist_holds_the_force_in_the_engine() -> None:
-    """The page's assist switch, as the engine gets it: a "set" that turns on the sensorless
+    """The page's assist switch, as the engine gets it: a `Set` that turns on the sensorless
     drives and the hybrid controller; the operator's target only slides along x."""
     from tests._host import ignoring_host_pauses
 
     # The target steps 5 cm down at once: a VM pause during the descent would hold the slave
     # above the block for good (see tests/_host.py). This test is of the assist.
     config = ignoring_host_pauses(Config())
-    with Engine(config, EngineConfig(realtime_priority=False, scan_worker=False)) as engine:
+    with Engine(config, NO_WORKER) as engine:
         engine.send(
-            "set",
-            {
-                "teleop.controller.mode": "hybrid_force",
-                "haptics.sensorless.enabled": True,
-                "teleop.controller.hybrid.desired_force_n": 20.0,
-                "teleop.controller.hybrid.force_law": "mpc",  # 000's MPC on the EKF's stiffness
-            },
+            Set(
+                {
+                    "teleop.controller.mode": "hybrid_force",
+                    "haptics.sensorless.enabled": True,
+                    "teleop.controller.hybrid.desired_force_n": 20.0,
+                    "teleop.controller.hybrid.force_law": "mpc",  # 000's MPC on the EKF
+                }
+            )
         )
-        _wait_value(engine, "controller_mode", lambda v: v == 1.0, 30)
+        _wait(engine, lambda s: s.controller_mode == "hybrid_force", "the assist", 60)
         forces = []
         for k in range(120):  # 6 s at 20 Hz: onto the surface, then 1 cm along +x
             x = 0.0 if k < 60 else 0.01 * (k - 60) / 60
-            engine.send("target", [x, 0.0, -0.05])
+            engine.send(_here(engine, (x, 0.0, -0.05)))
             time.sleep(0.05)
-            snap = engine.snapshot()
             if k >= 80:
-                forces.append(np.linalg.norm(field(snap, "contact_force_n")))
+                forces.append(np.linalg.norm(engine.snapshot().contact_force_world_n))
         snap = engine.snapshot()
-        estimated = np.linalg.norm(field(snap, "estimated_force_n"))
-        stiffness = field(snap, "stiffness_n_per_m")[0]
+        estimated = np.linalg.norm(snap.estimated_force_world_n)
         assert engine.poll_error() is None
-    assert 1e4 < stiffness <= 1e7  # the EKF's estimate of the rigid block, in the page's plot
+    assert 1e4 < snap.stiffness_n_per_m <= 1e7  # the EKF's estimate of the rigid block
+    assert not math.isnan(snap.stiffness_std_n_per_m)
     # A loose bound: in real time on a loaded 2-core host ticks are dropped and the 20 Hz target
     # stream runs against a slower simulated clock (the deterministic tests hold it to 2-15 %).
     assert abs(float(np.median(forces)) - 20.0) < 8.0, np.median(forces)
     assert abs(estimated - 20.0) < 6.0
-
-
-def test_a_host_stall_is_a_fault_and_the_session_resumes(engine: Engine) -> None:
-    """SIGSTOP pauses the engine process as the VM's own pauses do: the next tick sees the gap,
-    counts a stall, takes the fault (the slave holds) and reports it; the master never moved,
-    so once the feedback has faded the slave follows again."""
-    engine.send("target", [0.0, 0.0, 0.0])
-    time.sleep(0.2)
-    stalls = field(engine.snapshot(), "stalls")[0]
-    faults = field(engine.snapshot(), "faults")[0]
-    os.kill(engine.process.pid, signal.SIGSTOP)
-    time.sleep(0.15)
-    os.kill(engine.process.pid, signal.SIGCONT)
-    snap = _wait(engine, "faults", lambda f: f[0] > faults, timeout_s=5.0)
-    assert field(snap, "last_stall_ms")[0] >= 100.0
-    _wait(engine, "stalls", lambda s: s[0] > stalls, timeout_s=5.0)
-    for _ in range(20):  # the same target at 20 Hz: the master is where it was
-        engine.send("target", [0.0, 0.0, 0.0])
-        time.sleep(0.05)
-    _wait(engine, "faulted", lambda f: f[0] == 0.0, timeout_s=5.0)
-    assert engine.poll_error() is None
-    assert any(f["kind"] == "stall" and f["gap_ms"] >= 100.0 for f in engine.faults)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -147,61 +148,111 @@ JSONISH = st.recursive(
     ),
     max_leaves=20,
 )
-KINDS = st.sampled_from(["target", "event", "robot", "set", "reset", "scan", "frobnicate", ""])
-PAYLOADS = (
-    JSONISH
-    | st.builds(lambda k: {"kind": k}, st.sampled_from(["clutch", "hold", "stall", "move", "x"]))
-    | st.builds(lambda v: {"m": v, "t": -1.0}, JSONISH)
-    | st.just([0.0] * 100_000)  # oversized
-    | st.just({"kind": "stall", "gap_s": float("nan")})
-    | st.just({"kind": "material", "object": "block", "material": "unobtainium"})
-    | st.just({"teleop.mapping.scale": -1.0})
-)
+
+
+def _event(data: object) -> object:
+    """An event from fuzzed data where it makes one, else the data itself (the engine refuses
+    what is not an event)."""
+    from teleop.events import event_from_dict
+
+    try:
+        return event_from_dict(data)  # type: ignore[arg-type]
+    except ValueError:
+        return data
+
+
+def _commands() -> st.SearchStrategy[object]:
+    """Typed commands with fuzzed fields, and things that are no command at all."""
+    from teleop.engine import MasterTarget, Reset, Scan, SendEvent, Set, SwitchRobot, Target
+
+    event_data = (
+        JSONISH
+        | st.builds(lambda k: {"kind": k}, st.sampled_from(["clutch", "hold", "stall", "move"]))
+        | st.just({"kind": "stall", "gap_s": float("nan")})
+        | st.just({"kind": "material", "object": "block", "material": "unobtainium"})
+        | st.just({"kind": "friction", "object": "block", "mu": -1.0})
+    )
+    return st.one_of(
+        st.builds(Target, JSONISH, st.none() | st.floats()),
+        st.builds(Target, st.tuples(*[st.floats(-0.1, 0.1)] * 3)),
+        st.builds(Target, st.just((0.0,) * 100_000)),  # oversized
+        st.builds(MasterTarget, JSONISH),
+        st.builds(SendEvent, event_data.map(_event)),
+        st.builds(SwitchRobot, JSONISH),
+        st.builds(Set, st.dictionaries(st.text(max_size=30), JSONISH, max_size=3)),
+        st.builds(lambda v: Set({"teleop.mapping.scale": v}), JSONISH),
+        st.just(Reset()),
+        st.just(Scan()),
+        st.tuples(st.sampled_from(["target", "set", "frobnicate", ""]), JSONISH),
+        JSONISH,
+    )
+
+
+class _Pipe:
+    """One end of an in-process pipe (a pair of deques): what the loop needs of a connection,
+    without an OS buffer that a large message would fill while nobody reads."""
+
+    def __init__(self, inbox: deque[object], outbox: deque[object]) -> None:
+        self.inbox, self.outbox = inbox, outbox
+
+    def poll(self) -> bool:
+        return bool(self.inbox)
+
+    def recv(self) -> object:
+        return self.inbox.popleft()
+
+    def send(self, message: object) -> None:
+        self.outbox.append(message)
 
 
 @pytest.fixture(scope="module")
 def engine_loop(tmp_path_factory: pytest.TempPathFactory):
-    """The engine's loop object in this process: the same `command` the process runs."""
-    import multiprocessing as mp
+    """The engine's loop object in this process, on a manual clock: what the process runs."""
+    from teleop.engine import EngineConfig
+    from teleop.engine.loop import EngineLoop
+    from teleop.engine.schema import SNAPSHOT_SIZE
+    from teleop.engine.seqlock import SeqlockWriter
+    from teleop.runtime import ManualClock
 
-    from teleop.engine.loop import SNAPSHOT_SIZE, EngineConfig, _EngineLoop, _Writer
-
-    ui_end, engine_end = mp.Pipe()
-    writer = _Writer(np.zeros(SNAPSHOT_SIZE))
-    loop = _EngineLoop(
+    to_engine: deque[object] = deque()
+    to_ui: deque[object] = deque()
+    ui_end, engine_end = _Pipe(to_ui, to_engine), _Pipe(to_engine, to_ui)
+    loop = EngineLoop(
         engine_end,
-        writer,
+        SeqlockWriter(np.zeros(SNAPSHOT_SIZE)),
         Config(),
         EngineConfig(realtime_priority=False, scan_worker=False),
         str(tmp_path_factory.mktemp("scans")),
+        clock=ManualClock(),
     )
+    loop.start()
     yield loop, ui_end
-    loop.session.close()
+    loop.close()
 
 
 @FUZZ
-@given(commands=st.lists(st.tuples(KINDS, PAYLOADS), min_size=1, max_size=6))
+@given(commands=st.lists(_commands(), min_size=1, max_size=6))
 def test_malformed_commands_are_refused_and_the_session_runs(engine_loop, commands) -> None:
+    """Whatever arrives on the pipe, the loop's one decoder takes it or refuses it (counted and
+    reported), and the next tick runs."""
+    from teleop.engine.commands import Ready, Rebuilt, Rejected
+
     loop, ui_end = engine_loop
-    for kind, payload in commands:
-        try:
-            new = loop.command(kind, payload)
-        except (ValueError, TypeError, KeyError, OSError) as err:
-            loop.refuse(kind, err)  # what the engine's loop does with them
-            continue
-        if new is not None:  # a valid rebuild (robot, set, reset): the loop would rebuild
-            assert new.robot.name in ("panda", "tx60l")
-    try:
-        loop.session.apply_events()
-    except ValueError as err:  # an event naming what is not there: refused, dropped
-        loop.refuse("event", err)
+    refused = loop.counters["rejected_commands"]
+    for command in commands:
+        ui_end.send(command)
+    assert loop.step()  # the commands, then a rebuild or a tick
+    assert loop.step()
     snap = loop.session.step(loop.session.dt_s)
     assert np.all(np.isfinite(snap.q_rad)) and np.all(np.isfinite(snap.feedback_force_n))
+    assert loop.config.robot.name in ("panda", "tx60l")
+    replies = []
     while ui_end.poll():  # the refusals went to the UI
-        kind, payload = ui_end.recv()
-        assert kind in ("rejected", "scan", "scan_failed")
-        if kind == "rejected":
-            assert payload["error"]
+        replies.append(ui_end.recv())
+    rejected = [r for r in replies if isinstance(r, Rejected)]
+    assert all(isinstance(r, Ready | Rebuilt | Rejected) for r in replies), replies
+    assert all(r.error for r in rejected)
+    assert loop.counters["rejected_commands"] - refused == len(rejected)
 
 
 # -- master targets -----------------------------------------------------------------------------

@@ -33,8 +33,20 @@ from scene.materials import MATERIAL_NAMES, get_material
 from scene.robots import ROBOT_NAMES, load_robot, tool_pose
 from scene.world import PRESETS, layout_for, preset_boxes
 from teleop.config import FORCE_LAWS, Config
-from teleop.engine.loop import MODELS, Engine, EngineConfig
-from teleop.engine.loop import field as snap_field
+from teleop.engine import (
+    Engine,
+    EngineConfig,
+    EngineSnapshot,
+    MasterTarget,
+    Record,
+    Reset,
+    Scan,
+    SendEvent,
+    Set,
+    Target,
+)
+from teleop.engine.commands import ScanReady
+from teleop.events import AddObstacle, Clutch, SetFriction, SetMaterial
 from teleop.master.filters import MOTION_FILTERS
 
 GRAPHICS_HZ = 40.0
@@ -104,6 +116,50 @@ def load_playable(path: str) -> Playable:
     return Playable(script.name, script.master_path, script.events, script.duration_s)
 
 
+@dataclass(frozen=True)
+class ChooseRobot:
+    """The page's intent: another robot (the engine rebuilds, the page redraws its scene)."""
+
+    name: str
+
+
+@dataclass(frozen=True)
+class ChoosePreset:
+    """The page's intent: another scene preset."""
+
+    preset: str
+
+
+@dataclass(frozen=True)
+class AddObstacleBesideTool:
+    """The page's intent: a steel cube where the next slide will meet it."""
+
+
+@dataclass(frozen=True)
+class Recolour:
+    """The page's intent: push the cloud again (its colouring or visibility changed)."""
+
+
+@dataclass(frozen=True)
+class Play:
+    """The page's intent: play a scripted session or a recording into the engine (anything
+    with a name, a master path, events and a duration: a `Playable`, a loaded script)."""
+
+    playable: Any
+
+
+@dataclass(frozen=True)
+class PlayFile:
+    """The page's intent: load a script (.toml) or a recording (.mcap) and play it."""
+
+    path: str
+
+
+@dataclass(frozen=True)
+class RestartEngine:
+    """The page's intent: a fresh engine process after a failure."""
+
+
 @dataclass
 class Intent:
     """What the callbacks recorded since the last loop pass (guarded by `lock`)."""
@@ -163,6 +219,16 @@ class TeleopApp:
         self._script: Any = None  # a scripted session playing into the page, and its start time
         self._script_start = 0.0
         self._script_events: list = []
+        # The one decoder of the page's own intents (engine commands are forwarded as they are).
+        self._intent_handlers: dict[type, Callable[[Any, float], None]] = {
+            ChooseRobot: self._on_choose_robot,
+            ChoosePreset: self._on_choose_preset,
+            AddObstacleBesideTool: self._on_add_obstacle,
+            Recolour: self._on_recolour,
+            Play: self._on_play,
+            PlayFile: self._on_play_file,
+            RestartEngine: self._on_restart,
+        }
         self._thread = threading.Thread(target=self._loop, name="graphics", daemon=True)
         self._thread.start()
 
@@ -373,66 +439,45 @@ class TeleopApp:
         )
         put = self.intent.commands.put
         self.robot_dropdown.on_update(
-            self._guard(lambda _: put(("robot", self.robot_dropdown.value)))
+            self._guard(lambda _: put(ChooseRobot(self.robot_dropdown.value)))
         )
 
         def on_material(_: object) -> None:
-            put(
-                (
-                    "event",
-                    {
-                        "kind": "material",
-                        "object": self.object_dropdown.value,
-                        "material": self.material_dropdown.value,
-                    },
-                )
-            )
+            put(SendEvent(SetMaterial(self.object_dropdown.value, self.material_dropdown.value)))
 
         def on_friction(_: object) -> None:
-            put(
-                (
-                    "event",
-                    {
-                        "kind": "friction",
-                        "object": self.object_dropdown.value,
-                        "mu": float(self.mu_slider.value),
-                    },
-                )
-            )
+            put(SendEvent(SetFriction(self.object_dropdown.value, float(self.mu_slider.value))))
 
         self.material_dropdown.on_update(self._guard(on_material))
         self.mu_slider.on_update(self._guard(on_friction))
-        reset.on_click(self._guard(lambda _: put(("reset", None))))
-        scan.on_click(self._guard(lambda _: put(("scan", None))))
-        obstacle.on_click(self._guard(lambda _: put(("add_obstacle", None))))
+        reset.on_click(self._guard(lambda _: put(Reset())))
+        scan.on_click(self._guard(lambda _: put(Scan())))
+        obstacle.on_click(self._guard(lambda _: put(AddObstacleBesideTool())))
         self.surface_dropdown.on_update(
-            self._guard(
-                lambda _: put(("set", {"scene.contact_surface": self.surface_dropdown.value}))
-            )
+            self._guard(lambda _: put(Set({"scene.contact_surface": self.surface_dropdown.value})))
         )
-        self.colour_dropdown.on_update(self._guard(lambda _: put(("recolour", None))))
+        self.colour_dropdown.on_update(self._guard(lambda _: put(Recolour())))
 
         def on_assist(_: object) -> None:
             on = assist.value
             put(
-                (
-                    "set",
+                Set(
                     {
                         "teleop.controller.mode": "hybrid_force" if on else "impedance",
                         "haptics.sensorless.enabled": on,
                         "teleop.controller.hybrid.force_source": "estimated",
-                    },
+                    }
                 )
             )
 
         assist.on_update(self._guard(on_assist))
-        self.show_cloud.on_update(self._guard(lambda _: put(("recolour", None))))
+        self.show_cloud.on_update(self._guard(lambda _: put(Recolour())))
         self.preset_dropdown.on_update(
-            self._guard(lambda _: put(("preset", self.preset_dropdown.value)))
+            self._guard(lambda _: put(ChoosePreset(self.preset_dropdown.value)))
         )
 
-        def setting(key: str, getter):
-            return lambda _: put(("set", {key: getter()}))
+        def setting(key: str, getter: Callable[[], Any]) -> Callable[[Any], None]:
+            return lambda _: put(Set({key: getter()}))
 
         fd.on_update(
             self._guard(
@@ -454,9 +499,7 @@ class TeleopApp:
         )
         motion.on_update(self._guard(setting("teleop.filter.kind", lambda: motion.value)))
         scale.on_update(self._guard(setting("teleop.mapping.scale", lambda: float(scale.value))))
-        clutch.on_update(
-            self._guard(lambda _: put(("event", {"kind": "clutch", "engaged": clutch.value})))
-        )
+        clutch.on_update(self._guard(lambda _: put(SendEvent(Clutch(bool(clutch.value))))))
 
         def take_control(event: viser.GuiEvent) -> None:
             client = event.client
@@ -473,10 +516,10 @@ class TeleopApp:
 
         take.on_click(take_control)
         record.on_update(
-            self._guard(lambda _: put(("record", self.record_path.value if record.value else None)))
+            self._guard(lambda _: put(Record(self.record_path.value if record.value else None)))
         )
-        play.on_click(self._guard(lambda _: put(("play_file", self.play_path.value))))
-        self.restart_button.on_click(self._guard(lambda _: put(("restart", None))))
+        play.on_click(self._guard(lambda _: put(PlayFile(self.play_path.value))))
+        self.restart_button.on_click(self._guard(lambda _: put(RestartEngine())))
 
     def _guard(self, handler: Callable[[Any], None]) -> Callable[[Any], None]:
         """A GUI callback that runs only for the client holding control (watchers are refused,
@@ -499,7 +542,7 @@ class TeleopApp:
 
     def play(self, script: Any) -> None:
         """Plays a scripted session's master path and events into the page (instead of drags)."""
-        self.intent.commands.put(("play", script))
+        self.intent.commands.put(Play(script))
 
     def _object_names(self, config: Config) -> tuple[str, ...]:
         """The preset's object names (for the material and friction panels)."""
@@ -542,48 +585,22 @@ class TeleopApp:
             # The status line shows the engine's error; only a restart is worth taking now.
             while True:
                 try:
-                    kind, _ = self.intent.commands.get_nowait()
+                    item = self.intent.commands.get_nowait()
                 except queue.Empty:
                     return last_sent
-                if kind == "restart":
+                if isinstance(item, RestartEngine):
                     self._restart_engine()
                     return last_sent
         while True:
             try:
-                kind, payload = self.intent.commands.get_nowait()
+                item = self.intent.commands.get_nowait()
             except queue.Empty:
                 break
-            if kind in ("robot", "preset"):
-                self.engine.scan = None  # the old scene's cloud; the rebuilt engine scans anew
-                if kind == "robot":
-                    self.engine.switch_robot(payload)
-                    self.config = replace(self.config, robot=RobotConfig(name=payload))
-                else:
-                    self.engine.send("set", {"scene.preset": payload})
-                    self.config = replace(
-                        self.config, scene=replace(self.config.scene, preset=payload)
-                    )
-                self._build_scene(self.config)
-                self.object_dropdown.options = self._object_names(self.config)
-                with self.intent.lock:
-                    self.intent.target_world_m = None
-            elif kind == "add_obstacle":
-                self.engine.send("event", self._next_obstacle())
-            elif kind == "recolour":
-                self.cloud_version = 0  # pushed again by the next pass, in the new colours
-            elif kind == "play":
-                self._script, self._script_start = payload, now
-                self._script_events = sorted(payload.events, key=lambda te: te[0])
-            elif kind == "play_file":
-                try:
-                    self._script = load_playable(payload)
-                except ValueError as err:  # a bad file is reported in the page, nothing stops
-                    self.notice = f"cannot play {payload}: {err}"
-                    continue
-                self._script_start = now
-                self._script_events = sorted(self._script.events, key=lambda te: te[0])
+            handler = self._intent_handlers.get(type(item))
+            if handler is not None:
+                handler(item, now)
             else:
-                self.engine.send(kind, payload)
+                self.engine.send(item)  # an engine command, forwarded as it is
         if now - last_sent < 1.0 / TARGET_HZ:
             return last_sent
         if self._script is not None:
@@ -593,11 +610,51 @@ class TeleopApp:
             event_time, self.intent.target_time = self.intent.target_time, None
         if controller is not None:
             # Sent at 20 Hz while a client controls, moved or not: silence means input lost.
+            # Where the gizmo is, in the world: the engine maps it with its own mapping.
             world = target if target is not None else self.anchor
-            master = (world - self.anchor) / self.config.teleop.mapping.scale
-            self.engine.send("target", {"m": master.tolist(), "t": event_time})
+            self.engine.send(Target(tuple(float(x) for x in world), event_time))
             return now
         return last_sent
+
+    def _on_choose_robot(self, item: ChooseRobot, now: float) -> None:
+        self.engine.scan = None  # the old scene's cloud; the rebuilt engine scans anew
+        self.engine.switch_robot(item.name)
+        self.config = replace(self.config, robot=RobotConfig(name=item.name))
+        self._rebuild_scene()
+
+    def _on_choose_preset(self, item: ChoosePreset, now: float) -> None:
+        self.engine.scan = None
+        self.engine.send(Set({"scene.preset": item.preset}))
+        self.config = replace(self.config, scene=replace(self.config.scene, preset=item.preset))
+        self._rebuild_scene()
+
+    def _rebuild_scene(self) -> None:
+        """The scene drawn again for the page's config (a new robot or preset)."""
+        self._build_scene(self.config)
+        self.object_dropdown.options = self._object_names(self.config)
+        with self.intent.lock:
+            self.intent.target_world_m = None
+
+    def _on_add_obstacle(self, item: AddObstacleBesideTool, now: float) -> None:
+        self.engine.send(SendEvent(self._next_obstacle()))
+
+    def _on_recolour(self, item: Recolour, now: float) -> None:
+        self.cloud_version = 0  # pushed again by the next pass, in the new colours
+
+    def _on_play(self, item: Play, now: float) -> None:
+        self._script, self._script_start = item.playable, now
+        self._script_events = sorted(item.playable.events, key=lambda te: te[0])
+
+    def _on_play_file(self, item: PlayFile, now: float) -> None:
+        try:
+            playable = load_playable(item.path)
+        except ValueError as err:  # a bad file is reported in the page, nothing stops
+            self.notice = f"cannot play {item.path}: {err}"
+            return
+        self._on_play(Play(playable), now)
+
+    def _on_restart(self, item: RestartEngine, now: float) -> None:
+        pass  # only taken after a failure (above)
 
     def _restart_engine(self) -> None:
         """A fresh engine process with the page's current settings (the failed one is reaped;
@@ -610,12 +667,11 @@ class TeleopApp:
         with self.intent.lock:
             self.intent.target_world_m = None
 
-    def _next_obstacle(self) -> dict[str, Any]:
+    def _next_obstacle(self) -> AddObstacle:
         """An obstacle event: a steel cube on the block, 7 cm beside the tool (along +y,
         alternating sides), where the next slide will meet it."""
         self._obstacles += 1
-        snap = self.engine.snapshot()
-        tool = snap_field(snap, "tool_world_m")
+        tool = self.engine.snapshot().tool_world_m
         layout = layout_for(self.robot, self.config.scene)
         side = 1.0 if self._obstacles % 2 else -1.0
         size = OBSTACLE_SIZE_M
@@ -624,29 +680,23 @@ class TeleopApp:
             float(tool[1]) + side * 0.07,
             layout.block_top_z_m + 0.5 * size[2],
         )
-        return {
-            "kind": "obstacle",
-            "name": f"obstacle_{self._obstacles}",
-            "center_m": list(center),
-            "size_m": list(size),
-            "material": "steel",
-        }
+        return AddObstacle(f"obstacle_{self._obstacles}", center, size, "steel")
 
     def _push_cloud(self) -> None:
         """Pushes the latest scan's cloud (only when it changed) and draws new obstacles."""
         scan = self.engine.scan
-        if scan is None or scan["version"] == self.cloud_version:
+        if scan is None or scan.version == self.cloud_version:
             return
         try:
             self._show_scan(scan)
         finally:
             # Set once the push is done (a reader that sees the version sees the cloud); a
             # scan that failed to show is not retried every frame.
-            self.cloud_version = scan["version"]
+            self.cloud_version = scan.version
 
-    def _show_scan(self, scan: dict[str, Any]) -> None:
+    def _show_scan(self, scan: ScanReady) -> None:
         """Draws a scan's objects and pushes its cloud."""
-        for name, center, half, material in scan.get("objects", []):
+        for name, center, half, material in scan.objects:
             if name == "table":
                 continue
             node = self._object_nodes.get(name)
@@ -662,12 +712,12 @@ class TeleopApp:
         from teleop.engine.scan_worker import load_cloud
 
         try:
-            points, labels = load_cloud(scan["path"])
+            points, labels = load_cloud(scan.path)
         except (OSError, ValueError, KeyError) as err:  # the folder went with a stopped engine
-            self.notice = f"cannot show scan {scan['version']}: {err}"
+            self.notice = f"cannot show scan {scan.version}: {err}"
             return
-        materials = scan["materials"]
-        label_materials = [materials.get(name, "") for name in scan["label_names"]]
+        materials = scan.materials
+        label_materials = [materials.get(name, "") for name in scan.label_names]
         colours = cloud_colours(points, labels, label_materials, self.colour_dropdown.value)
         self._cloud_node = self.server.scene.add_point_cloud(
             "/scan/cloud", points, colours, point_size=0.004, point_shape="rounded"
@@ -675,85 +725,74 @@ class TeleopApp:
         self.cloud_pushes += 1
 
     def _forward_script(self, now: float) -> float:
-        """The playing script's target (and due events) at 20 Hz, as a browser would send them."""
-        from teleop.events import event_to_dict
-
+        """The playing script's target (and due events) at 20 Hz, as a browser would send them
+        (its path is in the master frame already)."""
         t = now - self._script_start
         while self._script_events and self._script_events[0][0] <= t:
-            self.engine.send("event", event_to_dict(self._script_events.pop(0)[1]))
-        self.engine.send("target", {"m": self._script.master_path.target_m(t).tolist(), "t": None})
+            self.engine.send(SendEvent(self._script_events.pop(0)[1]))
+        master_m = self._script.master_path.target_m(t)
+        self.engine.send(MasterTarget(tuple(float(x) for x in master_m)))
         if t > self._script.duration_s:
             self.notice = f"played {self._script.name}"
             self._script = None  # done: the drag target drives again
         return now
 
-    def _draw(self, snap: np.ndarray) -> None:
-        nq = int(snap_field(snap, "nq")[0])
-        if self._urdf is not None and nq == self.robot.nq:
-            self._urdf.update_cfg(snap_field(snap, "q_rad")[:nq])
-        scale = self.config.teleop.mapping.scale
-        handle_world = self.anchor + scale * snap_field(snap, "handle_m")
+    def _draw(self, snap: EngineSnapshot) -> None:
+        """The scene nodes where the engine says things are (world frame: no mapping here)."""
+        if self._urdf is not None and snap.nq == self.robot.nq:
+            self._urdf.update_cfg(snap.joints_rad)
+        handle_world = snap.handle_world_m
         self.handle.position = tuple(handle_world)
-        point = snap_field(snap, "contact_point_m")
-        force = snap_field(snap, "contact_force_n")
-        feedback = snap_field(snap, "feedback_force_n")
-        in_contact = snap_field(snap, "in_contact")[0] > 0
+        point, force = snap.contact_point_world_m, snap.contact_force_world_n
         self.contact_arrow.points = np.array(
-            [[point, point + 0.01 * force]] if in_contact else [[point, point]]
+            [[point, point + 0.01 * force]] if snap.in_contact else [[point, point]]
         )
+        feedback = snap.feedback_force_n
         self.feedback_arrow.points = np.array([[handle_world, handle_world + 0.01 * feedback]])
         # The assist's predicted normal (into the surface), 5 cm long, from the tool's centre.
-        tool = snap_field(snap, "tool_world_m")
-        normal = snap_field(snap, "predicted_normal")
-        self.normal_arrow.points = np.array([[tool, tool + 0.05 * normal]])
+        tool = snap.tool_world_m
+        self.normal_arrow.points = np.array([[tool, tool + 0.05 * snap.predicted_normal]])
         # The offset between the operator's target and the handle it pulls: contact pushes the
         # handle off the target (with a device master), and this line shows by how much.
-        target_world = self.anchor + scale * snap_field(snap, "master_target_m")
-        self.offset_line.points = np.array([[target_world, handle_world]])
-        faulted = snap_field(snap, "faulted")[0] > 0
-        if faulted:
-            self.fault_ghost.position = tuple(
-                self.anchor + scale * snap_field(snap, "fault_master_m")
-            )
-        if self.fault_ghost.visible != faulted:
-            self.fault_ghost.visible = faulted
+        self.offset_line.points = np.array([[snap.master_target_world_m, handle_world]])
+        if snap.faulted:
+            self.fault_ghost.position = tuple(snap.fault_pose_world_m)
+        if self.fault_ghost.visible != snap.faulted:
+            self.fault_ghost.visible = snap.faulted
 
-    def _status(self, snap: np.ndarray) -> str:
-        def f(name: str) -> float:
-            return float(snap_field(snap, name)[0])
-
-        held = "HELD (no input)" if f("held") else ("clutch" if f("clutched") else "following")
-        model = MODELS[int(f("model"))] or "-"
+    def _status(self, snap: EngineSnapshot) -> str:
+        """The status line: the session's state, the loop's timing, contact, safety, scans."""
+        held = "HELD (no input)" if snap.held else ("clutch" if snap.clutched else "following")
         error = self.engine.poll_error()
         lines = [
             f"**{self.config.robot.name}**, {held}",
-            f"physics {f('rate_hz'):.0f} Hz, p99 period error {f('p99_us'):.0f} us, "
-            f"dropped {f('dropped'):.0f}; graphics {self.graphics_hz:.0f} Hz",
-            f"contact: {model}, normal {f('normal_force_n'):.2f} N, "
-            f"penetration {1e3 * f('penetration_m'):.2f} mm",
+            f"physics {snap.rate_hz:.0f} Hz, p99 period error {snap.p99_us:.0f} us, "
+            f"dropped {snap.dropped:.0f}; graphics {self.graphics_hz:.0f} Hz",
+            f"contact: {snap.model or '-'}, normal {snap.normal_force_n:.2f} N, "
+            f"penetration {1e3 * snap.penetration_m:.2f} mm",
         ]
-        lines += self._safety_status(f, snap_field(snap, "limit_hits"))
+        lines += self._safety_status(snap)
         lines.append(self._scan_status(snap))
-        if f("controller_mode"):
-            est = float(np.linalg.norm(snap_field(snap, "estimated_force_n")))
-            true = float(np.linalg.norm(snap_field(snap, "contact_force_n")))
+        if snap.controller_mode == "hybrid_force":
+            est = float(np.linalg.norm(snap.estimated_force_world_n))
+            true = float(np.linalg.norm(snap.contact_force_world_n))
             line = (
                 f"normal-force assist: F_d {self.fd_slider.value:g} N; contact force estimated "
                 f"{est:.1f} N, true {true:.1f} N"
             )
-            k = f("stiffness_n_per_m")
+            k = snap.stiffness_n_per_m
             if np.isfinite(k):
-                line += f"; stiffness {k:.0f} +- {f('stiffness_std_n_per_m'):.0f} N/m (EKF)"
+                line += f"; stiffness {k:.0f} +- {snap.stiffness_std_n_per_m:.0f} N/m (EKF)"
             lines.append(line)
-        if f("recognition"):
-            lines.append(self._recognition_status(f))
-        if f("recording"):
-            lines.append(f"recording to `{self.engine.info.get('path', '?')}`")
+        if snap.recognition:
+            lines.append(self._recognition_status(snap))
+        if snap.recording:
+            lines.append(f"recording to `{self.engine.recording_path or '?'}`")
         if self._script is not None:
             lines.append(f"playing {self._script.name}")
         if self.engine.rejected:
             last = self.engine.rejected[-1]
-            lines.append(f"refused {last['command']}: {last['error']}")
+            lines.append(f"refused {last.command}: {last.error}")
         if self.notice:
             lines.append(self.notice)
         if error:
@@ -777,63 +816,58 @@ class TeleopApp:
         )
 
     @staticmethod
-    def _safety_status(f: Callable[[str], float], hits: np.ndarray) -> list[str]:
+    def _safety_status(snap: EngineSnapshot) -> list[str]:
         """The fault state (a stall holds the slave) and the limits' counters."""
         lines = []
-        if f("faulted"):
+        if snap.faulted:
             lines.append(
-                f"**FAULT: host stall ({f('last_stall_ms'):.0f} ms), the slave holds.** Bring "
-                f"the master back to the held pose ({1e3 * f('resume_distance_m'):.0f} mm away)"
+                f"**FAULT: host stall ({snap.last_stall_ms:.0f} ms), the slave holds.** Bring "
+                f"the master back to the held pose ({1e3 * snap.resume_distance_m:.0f} mm away)"
             )
         names = ("joint", "speed", "torque", "box", "force cap")
-        counts = ", ".join(f"{n} {int(h)}" for n, h in zip(names, hits, strict=True))
-        faults = f"{f('faults'):.0f} faults ({f('stalls'):.0f} stalls seen)"
+        counts = ", ".join(f"{n} {h}" for n, h in zip(names, snap.limit_hits, strict=True))
+        faults = f"{snap.faults} faults ({snap.stalls} stalls seen)"
         lines.append(f"safety: {faults}; limits hit: {counts}")
         return lines
 
     @staticmethod
-    def _recognition_status(f: Callable[[str], float]) -> str:
+    def _recognition_status(snap: EngineSnapshot) -> str:
         """The live classifier's line: the material it names, how sure, how fast."""
-        k = int(f("surface_class"))
         latency = (
-            f"{f('surface_latency_ms'):.2f} ms (p99 {f('surface_latency_p99_ms'):.2f} ms), "
-            f"{f('surface_predictions'):.0f} predictions"
+            f"{snap.surface_latency_ms:.2f} ms (p99 {snap.surface_latency_p99_ms:.2f} ms), "
+            f"{snap.surface_predictions} predictions"
         )
-        if k < 0:
+        if not snap.surface_material:
             return f"surface recognition: - (not sliding on a surface); last {latency}"
         return (
-            f"surface recognition: **{MATERIAL_NAMES[k]}** "
-            f"{100 * f('surface_probability'):.0f} %; {latency}"
+            f"surface recognition: **{snap.surface_material}** "
+            f"{100 * snap.surface_probability:.0f} %; {latency}"
         )
 
-    def _scan_status(self, snap: np.ndarray) -> str:
+    def _scan_status(self, snap: EngineSnapshot) -> str:
         """The surface line: which surface renders, the scan behind it, and scan failures."""
-
-        def f(name: str) -> float:
-            return float(snap_field(snap, name)[0])
-
-        mode = CONTACT_SURFACES[int(f("surface_mode"))]
+        mode = snap.surface_mode
         scan = self.engine.scan
         line = f"haptic surface: {mode}"
         if mode != "simulation":
-            line += f" v{f('surface_version'):.0f}, swap {f('swap_ms'):.1f} ms"
+            line += f" v{snap.surface_version}, swap {snap.swap_ms:.1f} ms"
         if scan is not None:
-            total = scan["timings_s"].get("total", 0.0)
+            total = scan.timings_s.get("total", 0.0)
             line += (
-                f"; scan {scan['version']}: {scan['points']} points, "
-                f"{scan['triangles']} triangles, reconstructed in {total:.2f} s"
+                f"; scan {scan.version}: {scan.points} points, "
+                f"{scan.triangles} triangles, reconstructed in {total:.2f} s"
             )
-        if f("scan_in_flight"):
+        if snap.scan_in_flight:
             line += "; scanning..."
         if self.engine.scan_failures:
-            line += f"; scan failed: {self.engine.scan_failures[-1]['error'].splitlines()[-1]}"
+            line += f"; scan failed: {self.engine.scan_failures[-1].error.splitlines()[-1]}"
         return line
 
     def _loop(self) -> None:
         period = 1.0 / GRAPHICS_HZ
         last_sent = last_plot = last_status = 0.0
         frames, window_start = 0, time.monotonic()
-        snap: np.ndarray | None = None
+        snap: EngineSnapshot | None = None
         while not self._stop.is_set():
             now = time.monotonic()
             try:
@@ -862,20 +896,17 @@ class TeleopApp:
                 frames, window_start = 0, now
             time.sleep(max(0.0, period - (time.monotonic() - now)))
 
-    def _plot(self, snap: np.ndarray) -> None:
-        def f(name: str) -> np.ndarray:
-            return snap_field(snap, name)
-
+    def _plot(self, snap: EngineSnapshot) -> None:
         self._history.append(
             (
-                f("t_s")[0],
-                f("normal_force_n")[0],
-                f("friction_n")[0],
-                float(np.linalg.norm(f("feedback_force_n"))),
-                f("ramp")[0],
-                float(np.linalg.norm(f("contact_force_n"))),
-                float(np.linalg.norm(f("estimated_force_n"))),
-                float(np.nan_to_num(1e-3 * f("stiffness_n_per_m")[0])),
+                snap.t_s,
+                snap.normal_force_n,
+                snap.friction_n,
+                float(np.linalg.norm(snap.feedback_force_n)),
+                snap.ramp,
+                float(np.linalg.norm(snap.contact_force_world_n)),
+                float(np.linalg.norm(snap.estimated_force_world_n)),
+                float(np.nan_to_num(1e-3 * snap.stiffness_n_per_m)),
             )
         )
         columns = np.array(self._history).T
@@ -883,17 +914,20 @@ class TeleopApp:
             self.plot.data = tuple(columns)
 
     def state(self) -> dict[str, Any]:
-        """The engine's latest state as plain data (for tests and the bench)."""
+        """The engine's latest state and what the page draws, as plain data (tests, bench)."""
         snap = self.engine.snapshot()
-        nq = int(snap_field(snap, "nq")[0])
         return {
             "robot": self.config.robot.name,
-            "nq": nq,
-            "tool_world_m": snap_field(snap, "tool_world_m").tolist(),
-            "slave_target_world_m": snap_field(snap, "slave_target_world_m").tolist(),
-            "held": bool(snap_field(snap, "held")[0]),
+            "nq": snap.nq,
+            "tool_world_m": snap.tool_world_m.tolist(),
+            "slave_target_world_m": snap.slave_target_world_m.tolist(),
+            "handle_world_m": snap.handle_world_m.tolist(),
+            "scale": snap.scale,
+            "held": snap.held,
             "graphics_hz": self.graphics_hz,
             "anchor_world_m": self.anchor.tolist(),
+            "gizmo_world_m": list(self.target.position),
+            "drawn_handle_world_m": list(self.handle.position),
         }
 
     def stop(self) -> None:

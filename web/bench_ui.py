@@ -11,8 +11,7 @@ from typing import Any
 
 from scene.config import RobotConfig
 from teleop.config import Config, WebConfig
-from teleop.engine.loop import EngineConfig
-from teleop.engine.loop import field as snap_field
+from teleop.engine import EngineConfig
 from web.app import TeleopApp
 from web.browser import free_port, grab_y_arrow, launch, open_page
 
@@ -64,30 +63,27 @@ def run_ui_bench(robot: str = "panda", seconds: float = 10.0, fifo: bool = True)
     finally:
         app.stop()
 
-    def f(name: str) -> float:
-        return float(snap_field(snap, name)[0])
-
     return {
         "robot": robot,
         "seconds": seconds,
         "engine": {
-            "rate_hz": round(f("rate_hz"), 1),
+            "rate_hz": round(snap.rate_hz, 1),
             "period_error_us": {
-                "p50": round(f("p50_us"), 1),
-                "p99": round(f("p99_us"), 1),
-                "max": round(f("max_us"), 1),
+                "p50": round(snap.p50_us, 1),
+                "p99": round(snap.p99_us, 1),
+                "max": round(snap.max_us, 1),
             },
-            "late_share": round(f("late_share"), 4),
-            "dropped_ticks": int(f("dropped")),
-            "scheduler": app.engine.info.get("scheduler", "?"),
+            "late_share": round(snap.late_share, 4),
+            "dropped_ticks": snap.dropped,
+            "scheduler": app.engine.scheduler,
         },
         "drag_events": app.drag_events,
         "browser_fps": round(browser_fps, 1),
         "graphics_hz": round(sorted(graphics)[len(graphics) // 2], 1) if graphics else 0.0,
         "drag_latency_ms": {
-            "p50": round(f("drag_latency_p50_ms"), 1),
-            "p99": round(f("drag_latency_p99_ms"), 1),
-            "samples": int(f("drag_samples")),
+            "p50": round(snap.drag_latency_p50_ms, 1),
+            "p99": round(snap.drag_latency_p99_ms, 1),
+            "samples": snap.drag_samples,
         },
     }
 

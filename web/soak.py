@@ -68,7 +68,7 @@ def run_soak(
     """
     from scene.config import RobotConfig
     from teleop.config import Config, WebConfig
-    from teleop.engine.loop import EngineConfig, field
+    from teleop.engine import EngineConfig
     from teleop.master.sources import press_slide_path
     from web.app import Playable, TeleopApp
     from web.browser import free_port
@@ -111,8 +111,8 @@ def run_soak(
 
         start = time.monotonic()
         snap0 = app.engine.snapshot()
-        step0 = field(snap0, "step")[0]
-        dropped0 = field(snap0, "dropped")[0]
+        step0 = snap0.step
+        dropped0 = snap0.dropped
         baseline: dict[str, tuple[float, int]] | None = None
         per_minute = []
         next_line = start + min(60.0, total_s)
@@ -126,11 +126,11 @@ def run_soak(
                     "minute": round((now - start) / 60.0, 2),
                     "rss_mb": {n: round(_rss_mb(p), 1) for n, p in pids().items()},
                     "fds": {n: _fds(p) for n, p in pids().items()},
-                    "rate_hz": round(float(field(snap, "rate_hz")[0]), 1),
-                    "late_share": round(float(field(snap, "late_share")[0]), 4),
-                    "dropped": int(field(snap, "dropped")[0] - dropped0),
-                    "faults": int(field(snap, "faults")[0]),
-                    "stalls": int(field(snap, "stalls")[0]),
+                    "rate_hz": round(snap.rate_hz, 1),
+                    "late_share": round(snap.late_share, 4),
+                    "dropped": snap.dropped - dropped0,
+                    "faults": snap.faults,
+                    "stalls": snap.stalls,
                 }
                 per_minute.append(sample)
                 rss = ", ".join(f"{n} {v:.0f} MB" for n, v in sample["rss_mb"].items())
@@ -159,14 +159,14 @@ def run_soak(
             "rss_growth_mb": rss_growth,
             "rss_growth_mb_by_process": growth,
             "fd_growth": int(fd_growth),
-            "faults": int(field(snap, "faults")[0]),
-            "stalls": int(field(snap, "stalls")[0]),
+            "faults": snap.faults,
+            "stalls": snap.stalls,
             "unhandled_exceptions": unhandled,
             "errors": thread_errors + ([error] if error else []),
             "ticks": {
-                "rate_hz": round(float((field(snap, "step")[0] - step0) / elapsed), 1),
-                "late_share": float(field(snap, "late_share")[0]),
-                "dropped": int(field(snap, "dropped")[0] - dropped0),
+                "rate_hz": round(float((snap.step - step0) / elapsed), 1),
+                "late_share": snap.late_share,
+                "dropped": snap.dropped - dropped0,
             },
             "warmup_s": warmup,
             "ok": unhandled == 0 and rss_growth < RSS_TARGET_MB and fd_growth <= 0,
