@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -55,7 +56,7 @@ NO_CONTACT = ContactRecord()
 
 
 def contact_from_points(
-    points: Sequence[tuple],
+    points: Sequence[tuple[Any, ...]],  # pybullet's getContactPoints rows
     robot_body: int,
     tool_link: int,
     body_names: Mapping[int, str],
@@ -85,7 +86,7 @@ def contact_from_points(
     n = 0
     best_body, best_force = -1, -1.0
     touching = False
-    first: tuple | None = None
+    first: tuple[Any, ...] | None = None
     first_sign = 1.0
     for pt in points:
         if pt[_BODY_A] == robot_body and pt[_LINK_A] == tool_link:

@@ -108,7 +108,7 @@ class SurfaceIndex:
 
 
 def box_mesh(
-    boxes: Iterable[tuple],
+    boxes: Iterable[tuple[Any, ...]],
 ) -> tuple[
     npt.NDArray[np.float64],
     npt.NDArray[np.integer[Any]],

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMIUM_FLAGS = [
@@ -49,7 +50,14 @@ def launch(playwright: Any, profile_dir: Path, width: int = 1280, height: int = 
     )
 
 
-def project(point, camera_position, look_at, fov_rad: float, width: float, height: float):
+def project(
+    point: npt.ArrayLike,
+    camera_position: npt.ArrayLike,
+    look_at: npt.ArrayLike,
+    fov_rad: float,
+    width: float,
+    height: float,
+) -> tuple[float, float]:
     """Pixel (x, y) of a world point for a camera looking at `look_at` with +z up."""
     c, p = np.asarray(camera_position, float), np.asarray(point, float)
     f = np.asarray(look_at, float) - c

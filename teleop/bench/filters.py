@@ -18,7 +18,7 @@ import numpy.typing as npt
 from haptics.feedback import design_lowpass
 from haptics.spectrum import lowpass_delay_s
 from scene.config import RobotConfig
-from scene.robots import load_robot
+from scene.robots import RobotModel, load_robot
 from teleop.config import Config
 from teleop.master.filters import MOTION_FILTERS, FilterConfig, motion_filter
 from teleop.master.sources import JitterConfig, Jittered, WaypointPath
@@ -63,7 +63,9 @@ def _best_lag(clean: npt.NDArray[np.float64], filtered: npt.NDArray[np.float64])
     return best
 
 
-def _force_jitter(config: Config, filter_config: FilterConfig, lowpass: bool, robot) -> float:
+def _force_jitter(
+    config: Config, filter_config: FilterConfig, lowpass: bool, robot: RobotModel
+) -> float:
     """Std of the feedback force's normal (z) part while holding a press with tremor on.
 
     The device clamp is lifted (100 N) so that the 17.5 N press is measured, not the clamp.

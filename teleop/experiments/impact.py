@@ -19,7 +19,7 @@ import numpy as np
 
 from haptics.config import HapticsConfig
 from scene.config import RobotConfig
-from scene.robots import load_robot
+from scene.robots import RobotModel, load_robot
 from teleop.config import Config
 from teleop.master.sources import WaypointPath
 from teleop.runtime import run_deterministic
@@ -54,7 +54,12 @@ def _path(descent_m: float, speed_m_s: float) -> WaypointPath:
 
 
 def run_case(
-    base: Config, speed_m_s: float, ramp: bool, lowpass: bool, passivity: bool, robot=None
+    base: Config,
+    speed_m_s: float,
+    ramp: bool,
+    lowpass: bool,
+    passivity: bool,
+    robot: RobotModel | None = None,
 ) -> tuple[dict[str, Any], ImpactTrace]:
     """Runs one case and measures it.
 
@@ -134,7 +139,7 @@ def run_impact(
     switches = list(itertools.product((False, True), repeat=3))
     total = len(speeds_m_s) * len(switches)
     cases: list[dict[str, Any]] = []
-    traces: dict[tuple, ImpactTrace] = {}
+    traces: dict[tuple[float, bool, bool, bool], ImpactTrace] = {}
     for speed in speeds_m_s:
         for ramp, lowpass, passivity in switches:
             row, trace = run_case(base, speed, ramp, lowpass, passivity, robot=model)
@@ -176,7 +181,7 @@ def format_table(result: dict[str, Any]) -> str:
 
 def _write(
     result: dict[str, Any],
-    traces: dict[tuple, ImpactTrace],
+    traces: dict[tuple[float, bool, bool, bool], ImpactTrace],
     speeds: Sequence[float],
     out_dir: Path,
 ) -> dict[str, str]:

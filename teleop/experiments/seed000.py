@@ -675,7 +675,12 @@ def format_continuous_table(r: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _plot_continuous(traces, methods, forces_n, out_dir: Path) -> str:
+def _plot_continuous(
+    traces: dict[tuple[str, float], dict[str, Any]],
+    methods: Sequence[str],
+    forces_n: Sequence[float],
+    out_dir: Path,
+) -> str:
     """000 Fig 6: the contact force (and the MPC's stiffness) across the slabs."""
     import matplotlib
 

@@ -259,7 +259,13 @@ def _parse_header(path: Path, text: str) -> dict[str, Any]:
     return header
 
 
-def _take_message(path: Path, topic: str | None, data: bytes, ticks: list, events: list) -> None:
+def _take_message(
+    path: Path,
+    topic: str | None,
+    data: bytes,
+    ticks: list[dict[str, Any]],
+    events: list[tuple[int, Event]],
+) -> None:
     try:
         msg = json.loads(data)
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
