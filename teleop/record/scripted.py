@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from scene.robots import robot_spec
 from teleop.config import Config
@@ -304,7 +305,7 @@ class RecordedSource:
         self._raw = [np.array([np.nan if x is None else x for x in r], float) for r in raw_targets]
         self._dt = dt_s
 
-    def target_m(self, t_s: float) -> np.ndarray:
+    def target_m(self, t_s: float) -> npt.NDArray[np.float64]:
         """The recorded raw target of the tick at `t_s` (the last one past the end)."""
         k = min(round(t_s / self._dt), len(self._raw) - 1)
         return self._raw[k]
