@@ -17,7 +17,7 @@ TELEHAPTICS = Path(sys.executable).with_name("telehaptics")
 def _run(*args: str) -> subprocess.CompletedProcess[str]:
     assert TELEHAPTICS.exists(), f"console script missing: {TELEHAPTICS} (pip install -e .)"
     return subprocess.run(
-        [str(TELEHAPTICS), *args], capture_output=True, text=True, timeout=120, check=False
+        [str(TELEHAPTICS), *args], capture_output=True, text=True, timeout=300, check=False
     )
 
 

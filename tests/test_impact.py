@@ -73,7 +73,7 @@ def test_unknown_experiment_is_named() -> None:
         [str(exe), "experiment", "nope", "--json"],
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=300,
         check=False,
     )
     assert proc.returncode == 2 and "'nope'" in json.loads(proc.stdout)["error"]

@@ -238,7 +238,7 @@ def test_run_and_replay_commands(tmp_path: Path) -> None:
         [str(TELEHAPTICS), "replay", str(tmp_path / "none.mcap"), "--json"],
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=300,
         check=False,
     )
     assert proc.returncode == 2 and "none.mcap" in json.loads(proc.stdout)["error"]

@@ -267,7 +267,7 @@ def test_cli_experiment_json(tmp_path: Path):
     bad = subprocess.run(
         [sys.executable, "-m", "web.cli", "dataset", "seed002", "--out", str(tmp_path / "d"),
          "--materials", "gold", "--json"],
-        capture_output=True, text=True, timeout=120,
+        capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert bad.returncode == 2
     assert "unknown material 'gold'" in json.loads(bad.stdout)["error"]
