@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import numpy.typing as npt
 import osqp
 from scipy import sparse
 
@@ -100,14 +101,14 @@ class JointLimits:
         tau_max_nm: (nq,) torque limits.
     """
 
-    q_rad: np.ndarray
-    q_min_rad: np.ndarray
-    q_max_rad: np.ndarray
-    dq_de: np.ndarray
-    qd_max_rad_s: np.ndarray
-    tau_gravity_nm: np.ndarray
-    dtau_df: np.ndarray
-    tau_max_nm: np.ndarray
+    q_rad: npt.NDArray[np.float64]
+    q_min_rad: npt.NDArray[np.float64]
+    q_max_rad: npt.NDArray[np.float64]
+    dq_de: npt.NDArray[np.float64]
+    qd_max_rad_s: npt.NDArray[np.float64]
+    tau_gravity_nm: npt.NDArray[np.float64]
+    dtau_df: npt.NDArray[np.float64]
+    tau_max_nm: npt.NDArray[np.float64]
 
 
 @dataclass
@@ -282,7 +283,7 @@ class ContactEstimator:
     def update(
         self,
         dyn: SlaveDynamics,
-        tau_prev: np.ndarray | None,
+        tau_prev: npt.NDArray[np.float64] | None,
         sensed: ContactRecord | None,
         dt_s: float,
     ) -> None:
@@ -315,7 +316,7 @@ class ContactEstimator:
         self,
         dyn: SlaveDynamics,
         sensed: ContactRecord | None,
-        s_n: np.ndarray,
+        s_n: npt.NDArray[np.float64],
         material: Material | None,
         desired_n: float,
     ) -> LawInput:

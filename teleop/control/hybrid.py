@@ -27,6 +27,7 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import numpy.typing as npt
 import pinocchio as pin
 
 from haptics.dynamics import SlaveDynamics, spd_solve
@@ -117,7 +118,9 @@ def impedance_step(
 # -- eq 27-33: the surface profile -------------------------------------------------------------
 
 
-def profile_slopes(points_m: np.ndarray, min_spread_m2: float = 1e-10) -> tuple[float, float]:
+def profile_slopes(
+    points_m: npt.NDArray[np.float64], min_spread_m2: float = 1e-10
+) -> tuple[float, float]:
     """001 eq 29-31: the slopes (a_x, a_y) of z = a_x x + a_y y + c over (N, 3) positions.
 
     Least squares on the centred sums L10, L11, L12, L20, L22; when the positions spread along
@@ -142,12 +145,12 @@ def profile_slopes(points_m: np.ndarray, min_spread_m2: float = 1e-10) -> tuple[
 
 
 def predict_normal(
-    force_on_surface_n: np.ndarray,
-    motion_m: np.ndarray,
-    previous: np.ndarray,
+    force_on_surface_n: npt.NDArray[np.float64],
+    motion_m: npt.NDArray[np.float64],
+    previous: npt.NDArray[np.float64],
     min_force_n: float,
     min_motion_m: float = 5e-6,
-) -> np.ndarray:
+) -> npt.NDArray[np.float64]:
     """001 eq 34-37: the normal from the force less its part along the motion.
 
     Args:
@@ -178,7 +181,9 @@ def predict_normal(
 # -- eq 38-42: the orientation -----------------------------------------------------------------
 
 
-def orientation_step(R_world_tool: np.ndarray, s_n: np.ndarray, k_p: float) -> np.ndarray:
+def orientation_step(
+    R_world_tool: npt.NDArray[np.float64], s_n: npt.NDArray[np.float64], k_p: float
+) -> npt.NDArray[np.float64]:
     """001 eq 38-42: R_d = R_i <f_r, k_p theta_r>, turning the tool's z toward s_n.
 
     f_r = R_iz x s_n (world), theta_r = acos(R_iz . s_n); the rotation is applied in the tool
@@ -197,7 +202,7 @@ def orientation_step(R_world_tool: np.ndarray, s_n: np.ndarray, k_p: float) -> n
 # -- the controller's state and period ---------------------------------------------------------
 
 
-def _empty() -> np.ndarray:
+def _empty() -> npt.NDArray[np.float64]:
     return np.zeros((0, 3))
 
 
@@ -220,12 +225,12 @@ class HybridState:
     tick: int = 0
     impedance: ImpedanceState = field(default_factory=ImpedanceState)
     z_offset_m: float = 0.0
-    last_reference_m: np.ndarray | None = None
-    history_m: np.ndarray = field(default_factory=_empty)
-    s_n: np.ndarray = field(default_factory=lambda: _DOWN.copy())
-    x_d_m: np.ndarray | None = None
-    R_d: np.ndarray | None = None
-    q_d: np.ndarray | None = None
+    last_reference_m: npt.NDArray[np.float64] | None = None
+    history_m: npt.NDArray[np.float64] = field(default_factory=_empty)
+    s_n: npt.NDArray[np.float64] = field(default_factory=lambda: _DOWN.copy())
+    x_d_m: npt.NDArray[np.float64] | None = None
+    R_d: npt.NDArray[np.float64] | None = None
+    q_d: npt.NDArray[np.float64] | None = None
     e_m: float = 0.0
     force_n: float = 0.0
 
@@ -233,9 +238,9 @@ class HybridState:
 def outer_step(
     state: HybridState,
     config: HybridForceConfig,
-    reference_m: np.ndarray,
+    reference_m: npt.NDArray[np.float64],
     dyn: SlaveDynamics,
-    force_on_surface_n: np.ndarray,
+    force_on_surface_n: npt.NDArray[np.float64],
     tool_radius_m: float = 0.0,
     law_input: LawInput | None = None,
     mpc: MpcSolver | None = None,
@@ -336,12 +341,12 @@ def _amendment(
 def ik_step(
     robot: RobotModel,
     data: pin.Data,
-    q_d: np.ndarray,
-    x_d_m: np.ndarray,
-    R_d: np.ndarray,
+    q_d: npt.NDArray[np.float64],
+    x_d_m: npt.NDArray[np.float64],
+    R_d: npt.NDArray[np.float64],
     damping: float,
     posture_gain: float = 0.05,
-) -> np.ndarray:
+) -> npt.NDArray[np.float64]:
     """One damped-least-squares step of the joint demand toward the pose (x_d, R_d).
 
     The redundant Panda's spare motion pulls gently toward its home posture.
@@ -361,7 +366,7 @@ def ik_step(
 
 
 def joint_position_control(
-    robot: RobotModel, dyn: SlaveDynamics, q_d: np.ndarray, config: HybridForceConfig
+    robot: RobotModel, dyn: SlaveDynamics, q_d: npt.NDArray[np.float64], config: HybridForceConfig
 ) -> ControlOutput:
     """The inner joint position loop: tau = M' (w^2 (q_d - q) - 2 zeta w qd) + C qd + g, clamped,
     with M' = M + joint_min_inertia I.

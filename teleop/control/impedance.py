@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 import pinocchio as pin
 
 from haptics.dynamics import SlaveDynamics, spd_solve
@@ -16,8 +17,8 @@ from teleop.config import ControllerConfig
 class ImpedanceGains:
     """Gains as arrays, built once from the controller section."""
 
-    stiffness: np.ndarray  # (6,) K_C diagonal
-    damping: np.ndarray  # (6,) D_C diagonal
+    stiffness: npt.NDArray[np.float64]  # (6,) K_C diagonal
+    damping: npt.NDArray[np.float64]  # (6,) D_C diagonal
     null_damping: float
     null_stiffness: float
 
@@ -49,17 +50,17 @@ class ControlOutput:
         saturated_joints: how many joints hit their effort limit this tick.
     """
 
-    tau_nm: np.ndarray
-    qdd_desired: np.ndarray
-    tau_task_nm: np.ndarray
+    tau_nm: npt.NDArray[np.float64]
+    qdd_desired: npt.NDArray[np.float64]
+    tau_task_nm: npt.NDArray[np.float64]
     saturated_joints: int
 
 
 def cartesian_impedance(
     robot: RobotModel,
     dyn: SlaveDynamics,
-    target_world_m: np.ndarray,
-    R_world_target: np.ndarray,
+    target_world_m: npt.NDArray[np.float64],
+    R_world_target: npt.NDArray[np.float64],
     gains: ImpedanceGains,
     dt_s: float,
 ) -> ControlOutput:

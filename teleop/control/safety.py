@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from teleop.config import SafetyConfig
 
@@ -26,7 +27,7 @@ class JointLimitResult:
             speed limit, or clamped at their effort limit.
     """
 
-    tau_nm: np.ndarray
+    tau_nm: npt.NDArray[np.float64]
     position_hits: int
     velocity_hits: int
     torque_hits: int
@@ -44,20 +45,20 @@ class JointLimits:
             a command and state with |(q - mid, qd, tau)| < bound everywhere meets no limit.
     """
 
-    q_lower_rad: np.ndarray
-    q_upper_rad: np.ndarray
-    v_max_rad_s: np.ndarray
-    tau_max_nm: np.ndarray
+    q_lower_rad: npt.NDArray[np.float64]
+    q_upper_rad: npt.NDArray[np.float64]
+    v_max_rad_s: npt.NDArray[np.float64]
+    tau_max_nm: npt.NDArray[np.float64]
     margin_rad: float
-    mid_rad: np.ndarray
-    bound: np.ndarray
+    mid_rad: npt.NDArray[np.float64]
+    bound: npt.NDArray[np.float64]
 
 
 def joint_limits(
-    q_lower_rad: np.ndarray,
-    q_upper_rad: np.ndarray,
-    v_max_rad_s: np.ndarray,
-    tau_max_nm: np.ndarray,
+    q_lower_rad: npt.NDArray[np.float64],
+    q_upper_rad: npt.NDArray[np.float64],
+    v_max_rad_s: npt.NDArray[np.float64],
+    tau_max_nm: npt.NDArray[np.float64],
     margin_rad: float,
 ) -> JointLimits:
     """Builds `JointLimits` (once per session) from the URDF's (nq,) limits and the margin."""
@@ -69,9 +70,9 @@ def joint_limits(
 
 
 def enforce_joint_limits(
-    tau_nm: np.ndarray,
-    q_rad: np.ndarray,
-    qd_rad_s: np.ndarray,
+    tau_nm: npt.NDArray[np.float64],
+    q_rad: npt.NDArray[np.float64],
+    qd_rad_s: npt.NDArray[np.float64],
     limits: JointLimits,
     cfg: SafetyConfig,
 ) -> JointLimitResult:
@@ -124,12 +125,12 @@ def enforce_joint_limits(
 
 
 def cap_contact_depth(
-    target_world_m: np.ndarray,
-    tool_world_m: np.ndarray,
-    normal_world: np.ndarray,
-    stiffness_n_per_m: np.ndarray,
+    target_world_m: npt.NDArray[np.float64],
+    tool_world_m: npt.NDArray[np.float64],
+    normal_world: npt.NDArray[np.float64],
+    stiffness_n_per_m: npt.NDArray[np.float64],
     max_force_n: float,
-) -> tuple[np.ndarray, bool]:
+) -> tuple[npt.NDArray[np.float64], bool]:
     """Moves an impedance target out of a surface so its static force stays under the limit.
 
     The impedance pushes with about K (target - tool); along the contact normal n (out of the

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from haptics.config import HapticsConfig
 from scene.config import RobotConfig
@@ -37,9 +38,9 @@ SETTLE_BAND = 0.05  # within 5 % of the holding force (or 0.1 N, whichever is la
 class ImpactTrace:
     """One case's time series (for the plot)."""
 
-    t_s: np.ndarray
-    feedback_n: np.ndarray  # |f_b|
-    normal_n: np.ndarray  # rendered F_n (slave side, before shaping)
+    t_s: npt.NDArray[np.float64]
+    feedback_n: npt.NDArray[np.float64]  # |f_b|
+    normal_n: npt.NDArray[np.float64]  # rendered F_n (slave side, before shaping)
 
 
 def _path(descent_m: float, speed_m_s: float) -> WaypointPath:
@@ -103,7 +104,9 @@ def run_case(
     return row, ImpactTrace(t, fb, fn)
 
 
-def _settle_time(t: np.ndarray, fb: np.ndarray, onset: int | None, hold_end: int) -> float | None:
+def _settle_time(
+    t: npt.NDArray[np.float64], fb: npt.NDArray[np.float64], onset: int | None, hold_end: int
+) -> float | None:
     """Time from contact onset until |f_b| stays within the band of its holding value."""
     if onset is None or hold_end <= onset:
         return None

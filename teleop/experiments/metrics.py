@@ -5,10 +5,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+import numpy.typing as npt
 from scipy.stats import rankdata
 
 
-def confusion_matrix(true_idx: np.ndarray, pred_idx: np.ndarray, n_classes: int) -> np.ndarray:
+def confusion_matrix(
+    true_idx: npt.NDArray[np.intp], pred_idx: npt.NDArray[np.intp], n_classes: int
+) -> npt.NDArray[np.int64]:
     """(k, k) counts: row = true class, column = predicted class."""
     true_idx, pred_idx = np.asarray(true_idx, dtype=int), np.asarray(pred_idx, dtype=int)
     assert true_idx.shape == pred_idx.shape, (true_idx.shape, pred_idx.shape)
@@ -17,7 +20,9 @@ def confusion_matrix(true_idx: np.ndarray, pred_idx: np.ndarray, n_classes: int)
     return out
 
 
-def per_class_scores(confusion: np.ndarray, classes: Sequence[str]) -> dict[str, dict[str, float]]:
+def per_class_scores(
+    confusion: npt.NDArray[np.int64], classes: Sequence[str]
+) -> dict[str, dict[str, float]]:
     """Precision, recall, F1 and support per class (0 where undefined, as scikit-learn does)."""
     c = np.asarray(confusion, dtype=float)
     tp = np.diag(c)
@@ -36,7 +41,7 @@ def per_class_scores(confusion: np.ndarray, classes: Sequence[str]) -> dict[str,
     return out
 
 
-def binary_auc(positive: np.ndarray, score: np.ndarray) -> float:
+def binary_auc(positive: npt.NDArray[np.bool_], score: npt.NDArray[np.float64]) -> float:
     """ROC AUC as the Mann-Whitney statistic (ties count half); nan with one class only."""
     positive = np.asarray(positive, dtype=bool)
     n_pos, n_neg = int(positive.sum()), int((~positive).sum())
@@ -46,7 +51,9 @@ def binary_auc(positive: np.ndarray, score: np.ndarray) -> float:
     return float((ranks[positive].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
 
 
-def roc_curve(positive: np.ndarray, score: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def roc_curve(
+    positive: npt.NDArray[np.bool_], score: npt.NDArray[np.float64]
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """(fpr, tpr) at every distinct threshold, from (0, 0) to (1, 1)."""
     positive = np.asarray(positive, dtype=bool)
     order = np.argsort(-np.asarray(score, dtype=float), kind="stable")
@@ -59,7 +66,9 @@ def roc_curve(positive: np.ndarray, score: np.ndarray) -> tuple[np.ndarray, np.n
     return np.r_[0.0, fp / n_neg], np.r_[0.0, tp / n_pos]
 
 
-def one_vs_rest_auc(true_idx: np.ndarray, proba: np.ndarray) -> dict[int, float]:
+def one_vs_rest_auc(
+    true_idx: npt.NDArray[np.intp], proba: npt.NDArray[np.float64]
+) -> dict[int, float]:
     """Each class's AUC of its probability against the rest."""
     true_idx = np.asarray(true_idx, dtype=int)
     return {k: binary_auc(true_idx == k, proba[:, k]) for k in range(proba.shape[1])}

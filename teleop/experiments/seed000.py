@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import pinocchio as pin
 
 from haptics.estimation.stiffness_ekf import (
@@ -86,7 +87,7 @@ def _press_and_estimate(
     ekf_config: EkfConfig,
     seed: int,
     schedule: Sequence[tuple[float, str]] = (),
-) -> dict[str, np.ndarray]:
+) -> dict[str, npt.NDArray[np.float64]]:
     """Descend onto the block, hold F_d, run the EKF from contact on; materials switch at the
     scheduled times. Returns the time series (t, k, k_std, force, true k)."""
     z = -config.scene.clearance_m  # the reference at the block's surface
@@ -513,7 +514,7 @@ def run_crossing(
     }
 
 
-def _segments(run: dict[str, Any], margin_m: float = 0.0125) -> dict[str, np.ndarray]:
+def _segments(run: dict[str, Any], margin_m: float = 0.0125) -> dict[str, npt.NDArray[np.float64]]:
     """Per material, the forces while the tool is over the slab's middle (away from edges)."""
     out = {}
     moving = run["t_s"] >= run["settle_s"]
@@ -570,7 +571,7 @@ def run_continuous(
     done = 0
     for method in methods:
         for f_des in forces_n:
-            per_material: dict[str, list[np.ndarray]] = {}
+            per_material: dict[str, list[npt.NDArray[np.float64]]] = {}
             for r in range(runs):
                 run = run_crossing(
                     model, robot, method, f_des, seed=r, start_y_m=-span_m, end_y_m=span_m

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from scene.config import RobotConfig
 from scene.robots import load_robot
@@ -84,8 +85,11 @@ def reference_path(case: Seed001Case, config: Config) -> WaypointPath:
 
 
 def true_normal(
-    surface: str, config: Config, layout_center: np.ndarray, tool: np.ndarray
-) -> np.ndarray:
+    surface: str,
+    config: Config,
+    layout_center: npt.NDArray[np.float64],
+    tool: npt.NDArray[np.float64],
+) -> npt.NDArray[np.float64]:
     """The surface's inward normal (into it) under the tool, from the true geometry."""
     if surface == "inclined":
         a = math.radians(config.scene.incline_deg)
@@ -197,23 +201,23 @@ def format_table(r: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def tool_z(session: Session, q: np.ndarray) -> np.ndarray:
+def tool_z(session: Session, q: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     """The tool frame's z axis in the world at q."""
     from scene.robots import tool_pose
 
     return tool_pose(session.robot, q).rotation[:, 2]
 
 
-def _rms(x: np.ndarray) -> float:
+def _rms(x: npt.NDArray[np.float64]) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if x.size else float("nan")
 
 
 def _write(
     result: dict[str, Any],
-    t: np.ndarray,
-    true_n: np.ndarray,
-    est_n: np.ndarray,
-    normal_err: np.ndarray,
+    t: npt.NDArray[np.float64],
+    true_n: npt.NDArray[np.float64],
+    est_n: npt.NDArray[np.float64],
+    normal_err: npt.NDArray[np.float64],
     fd: float,
     case: Seed001Case,
     out_dir: Path,

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any, TypedDict
 
 import numpy as np
+import numpy.typing as npt
 
 from haptics.estimation.surface_features import (
     FEATURE_SETS,
@@ -130,7 +131,16 @@ def live_sessions(model_path: Path, materials: Sequence[str]) -> dict[str, Any]:
     }
 
 
-def windows(dataset: Dataset, spec: WindowSpec) -> dict[str, np.ndarray]:
+class Windows(TypedDict):
+    """`windows`' output: m windows' features, each with its label, path and run."""
+
+    X: npt.NDArray[np.float64]  # (m, f)
+    material: npt.NDArray[np.str_]  # (m,)
+    path: npt.NDArray[np.str_]  # (m,)
+    run_id: npt.NDArray[np.int32]  # (m,)
+
+
+def windows(dataset: Dataset, spec: WindowSpec) -> Windows:
     """Features of every run's windows, with each window's label, path and run.
 
     Args:
@@ -174,7 +184,9 @@ def _needed(spec: WindowSpec) -> set[str]:
     return names | {"normal_force_n", "friction_force_n", "slip_speed_m_s"}
 
 
-def _scores(model_classes: Sequence[str], true: np.ndarray, proba: np.ndarray) -> dict[str, Any]:
+def _scores(
+    model_classes: Sequence[str], true: npt.NDArray[np.str_], proba: npt.NDArray[np.float64]
+) -> dict[str, Any]:
     """Accuracy, per-class P/R/F1, confusion and AUC of predictions."""
     classes = list(model_classes)
     index = {c: i for i, c in enumerate(classes)}
@@ -195,9 +207,7 @@ def _scores(model_classes: Sequence[str], true: np.ndarray, proba: np.ndarray) -
     }
 
 
-def evaluate(
-    data: dict[str, np.ndarray], spec: WindowSpec, params: TrainParams, seed: int = 0
-) -> dict[str, Any]:
+def evaluate(data: Windows, spec: WindowSpec, params: TrainParams, seed: int = 0) -> dict[str, Any]:
     """Both evaluations of one feature set.
 
     Args:

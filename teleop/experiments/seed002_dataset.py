@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from haptics.estimation.surface_columns import REFERENCE_COLUMNS, SIGNAL_COLUMNS
 from scene.materials import get_material
@@ -147,7 +148,7 @@ class DatasetSpec:
 
 def generate(
     specs: Sequence[RunSpec], workers: int | None = None
-) -> Iterator[dict[str, np.ndarray]]:
+) -> Iterator[dict[str, npt.NDArray[np.float64]]]:
     """Simulates the runs, in parallel when `workers` > 1, yielding records in spec order.
 
     Args:
@@ -295,7 +296,7 @@ def format_dataset_table(r: dict[str, Any]) -> str:
 class Dataset:
     """A dataset read back: columns as arrays and its metadata."""
 
-    columns: dict[str, np.ndarray]
+    columns: dict[str, npt.NDArray[Any]]  # float64 signals; run_id int32; material, path str
     meta: dict[str, Any]
 
     @property

@@ -35,6 +35,7 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+import numpy.typing as npt
 import pinocchio as pin
 
 from haptics.dynamics import slave_dynamics
@@ -127,16 +128,16 @@ class WallContact:
         friction_jacobian: (3, 3) dF_t/dv_t (negative semi-definite).
     """
 
-    force_world_n: np.ndarray
+    force_world_n: npt.NDArray[np.float64]
     normal_force_n: float
     spring_force_n: float
     friction_force_n: float
     penetration_m: float
     penetration_velocity_m_s: float
-    slip_velocity_m_s: np.ndarray
+    slip_velocity_m_s: npt.NDArray[np.float64]
     stiffness_n_per_m: float
     damping_n_s_per_m: float
-    friction_jacobian: np.ndarray
+    friction_jacobian: npt.NDArray[np.float64]
 
 
 def hertz_gain(material: Material, radius_m: float) -> float:
@@ -154,7 +155,7 @@ def wall_contact(
     radius_m: float,
     penetration_m: float,
     penetration_velocity_m_s: float,
-    slip_velocity_m_s: np.ndarray,
+    slip_velocity_m_s: npt.NDArray[np.float64],
 ) -> WallContact:
     """The force of the wall on the sphere (model in the module docstring).
 
@@ -215,7 +216,7 @@ def wall_contact(
     )
 
 
-def reference_path(spec: RunSpec, start_world_m: np.ndarray) -> WaypointPath:
+def reference_path(spec: RunSpec, start_world_m: npt.NDArray[np.float64]) -> WaypointPath:
     """The desired tool centre: press 5 mm into the wall in 0.5 s, hold, then loop the path.
 
     Args:
@@ -244,9 +245,9 @@ class WallSetup:
 
     robot: RobotModel
     gains: ImpedanceGains
-    q0: np.ndarray
-    start_world_m: np.ndarray
-    R_world_tool0: np.ndarray
+    q0: npt.NDArray[np.float64]
+    start_world_m: npt.NDArray[np.float64]
+    R_world_tool0: npt.NDArray[np.float64]
     wall_y_m: float
 
 
@@ -276,7 +277,9 @@ Q_NOISE_RAD = 1e-5
 DISTURBANCE_NM = 0.02
 
 
-def simulate_run(spec: RunSpec, setup: WallSetup | None = None) -> dict[str, np.ndarray]:
+def simulate_run(
+    spec: RunSpec, setup: WallSetup | None = None
+) -> dict[str, npt.NDArray[np.float64]]:
     """Simulates one run and returns its record.
 
     Args:

@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 
 @dataclass(frozen=True)
@@ -45,8 +46,8 @@ class FixedMapping:
         R_world_tool: (3, 3) the tool orientation the slave holds.
     """
 
-    anchor_world_m: np.ndarray
-    R_world_tool: np.ndarray
+    anchor_world_m: npt.NDArray[np.float64]
+    R_world_tool: npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -66,7 +67,7 @@ class MappingBounds:
 
     anchor: FixedMapping
     config: MappingConfig
-    origin_world_m: np.ndarray
+    origin_world_m: npt.NDArray[np.float64]
     lo_world_m: tuple[float, float, float]
     hi_world_m: tuple[float, float, float]
 
@@ -106,11 +107,11 @@ class MappingState:
         carried from tick to tick.
     """
 
-    offset_m: np.ndarray
-    target_m: np.ndarray | None = None
-    velocity_m_s: np.ndarray | None = None
+    offset_m: npt.NDArray[np.float64]
+    target_m: npt.NDArray[np.float64] | None = None
+    velocity_m_s: npt.NDArray[np.float64] | None = None
     clutched: bool = False
-    master_at_clutch_m: np.ndarray | None = None
+    master_at_clutch_m: npt.NDArray[np.float64] | None = None
     clipped: bool = False
     bounds: MappingBounds | None = None
 
@@ -135,10 +136,10 @@ def map_step(
     state: MappingState,
     anchor: FixedMapping,
     config: MappingConfig,
-    master_m: np.ndarray,
+    master_m: npt.NDArray[np.float64],
     clutch: bool,
     dt_s: float,
-) -> tuple[MappingState, np.ndarray]:
+) -> tuple[MappingState, npt.NDArray[np.float64]]:
     """One tick of the mapping: returns (new state, (3,) slave target in the world frame).
 
     While the clutch is held the slave target stays put; on release the master's motion during
@@ -175,7 +176,7 @@ def map_step(
     return MappingState(offset, target, velocity, False, None, not inside, b), target
 
 
-def _limit(v: np.ndarray, max_norm: float) -> np.ndarray:
+def _limit(v: npt.NDArray[np.float64], max_norm: float) -> npt.NDArray[np.float64]:
     """`v` scaled down to `max_norm` (0 = no limit)."""
     if max_norm <= 0:
         return v
