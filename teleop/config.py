@@ -90,6 +90,10 @@ def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
         raise ValueError(f"{name}={value!r}; use one of {', '.join(choices)}")
 
 
+# ControllerConfig.mode's choices: validation, the engine's snapshot and the page read these.
+CONTROLLER_MODES: tuple[str, ...] = ("impedance", "hybrid_force")
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """Cartesian impedance (seed 002) with null-space damping for redundant arms.
@@ -100,10 +104,14 @@ class ControllerConfig:
         null_damping_nm_s_per_rad: joint damping projected into the null space (Panda only).
         null_stiffness_nm_per_rad: a weak posture spring toward home in the null space, so the
             elbow does not drift over long sessions.
-        mode: "impedance" (the operator's target, Cartesian impedance) or "hybrid_force" (001's
-            normal-force controller: the target gives the tangential motion, the controller
-            holds `hybrid.desired_force_n` along the predicted normal).
+        mode: one of `CONTROLLER_MODES`: "impedance" (the operator's target, Cartesian
+            impedance) or "hybrid_force" (001's normal-force controller: the target gives the
+            tangential motion, the controller holds `hybrid.desired_force_n` along the predicted
+            normal).
         hybrid: the hybrid controller's parameters (001 Table I).
+
+    Raises:
+        ValueError: `mode` is not one of `CONTROLLER_MODES` (the message names them).
     """
 
     stiffness: tuple[float, ...] = (3500.0, 3500.0, 3500.0, 100.0, 100.0, 100.0)
@@ -112,6 +120,9 @@ class ControllerConfig:
     null_stiffness_nm_per_rad: float = 5.0
     mode: str = "impedance"
     hybrid: HybridForceConfig = field(default_factory=HybridForceConfig)
+
+    def __post_init__(self) -> None:
+        _check_choice("controller: mode", self.mode, CONTROLLER_MODES)
 
 
 @dataclass(frozen=True)

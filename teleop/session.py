@@ -56,7 +56,6 @@ if TYPE_CHECKING:
     from teleop.control.force_laws import ContactEstimator
 
 FADE_S = 0.05  # a hold fades the feedback to zero within this time
-CONTROLLER_MODES = ("impedance", "hybrid_force")
 
 STAGE_NAMES: tuple[str, ...] = (
     "read_master",
@@ -171,11 +170,6 @@ class Session:
         self._hybrid: HybridState | None = None
         # The stiffness EKF and the MPC's solver, for the "mpc" and "gape" force laws.
         self.contact_estimator: ContactEstimator | None = None
-        if teleop.controller.mode not in CONTROLLER_MODES:
-            raise ValueError(
-                f"teleop.controller: mode={teleop.controller.mode!r}; use one of "
-                f"{', '.join(CONTROLLER_MODES)}"
-            )
         sensorless = config.haptics.sensorless
         self._safety = teleop.safety
         r = self.robot

@@ -198,9 +198,8 @@ def test_hybrid_force_with_the_estimate_needs_the_sensorless_drives(panda: Robot
     config = replace(config, teleop=replace(config.teleop, controller=controller))
     with pytest.raises(ValueError, match=r"needs haptics\.sensorless\.enabled"):
         Session(config, robot=panda)
-    bad = replace(controller, mode="admittance")
     with pytest.raises(ValueError, match="mode='admittance'"):
-        Session(replace(config, teleop=replace(config.teleop, controller=bad)), robot=panda)
+        replace(controller, mode="admittance")  # refused by the config, before any Session
 
 
 def test_an_unknown_force_law_is_refused_naming_the_choices() -> None:

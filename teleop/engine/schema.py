@@ -22,7 +22,8 @@ from haptics.renderer import NORMAL_MODELS
 from scene.config import CONTACT_SURFACES
 from scene.materials import MATERIAL_NAMES
 from scene.robots import ROBOT_NAMES
-from teleop.session import CONTROLLER_MODES, LIMIT_NAMES
+from teleop.config import CONTROLLER_MODES
+from teleop.session import LIMIT_NAMES
 
 MAX_JOINTS = 7
 MODELS: tuple[str, ...] = ("", *NORMAL_MODELS)  # "" = touching nothing
