@@ -17,7 +17,6 @@ import math
 from dataclasses import dataclass
 
 CONTACT_MODELS: tuple[str, ...] = ("rigid", "hertz", "kelvin_voigt")
-MATERIAL_SETS: tuple[str, ...] = ("realistic", "paper")
 
 
 class UnknownMaterialError(ValueError):
@@ -245,6 +244,7 @@ _SETS: dict[str, dict[str, Material]] = {
     "realistic": {m.name: m for m in _REALISTIC},
     "paper": _paper_set(),
 }
+MATERIAL_SETS: tuple[str, ...] = tuple(_SETS)  # "realistic", "paper"
 MATERIAL_NAMES: tuple[str, ...] = tuple(_SETS["realistic"])
 
 

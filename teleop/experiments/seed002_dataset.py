@@ -51,7 +51,7 @@ def _docs() -> dict[str, str]:
     docs = {
         "run_id": "index of the run in dataset.json's runs",
         "material": "the wall's material (the label)",
-        "path": "triangular | rectangular | zigzag",
+        "path": " | ".join(PATHS),
         "perturbed": "whether f_ext = [50, 50, 50] N acts from t = 4 s",
         "t_s": "simulated time since the run's start, s",
     }

@@ -49,7 +49,6 @@ from teleop.master.sources import WaypointPath
 
 Q0_RAD = (-0.906, 0.956, 2.16, -2.33, 2.63, 3.07, 2.9)  # 002 section 2
 MATERIALS: tuple[str, ...] = ("steel", "aluminium", "copper", "ice", "brass", "teflon")
-PATHS: tuple[str, ...] = ("triangular", "rectangular", "zigzag")
 PERTURBATION_N = (50.0, 50.0, 50.0)  # 002 section 3: f_ext = [50, 50, 50] N
 PERTURBATION_START_S = 4.0
 PRESS_DEPTH_M = 0.005
@@ -74,6 +73,7 @@ _CORNERS: dict[str, tuple[tuple[float, float], ...]] = {
         (0.0, 0.0),
     ),
 }
+PATHS: tuple[str, ...] = tuple(_CORNERS)  # "triangular", "rectangular", "zigzag"
 
 
 @dataclass(frozen=True)
@@ -104,7 +104,7 @@ class RunSpec:
     friction_scale: float = 1.0
 
     def __post_init__(self) -> None:
-        if self.path not in _CORNERS:
+        if self.path not in PATHS:
             raise ValueError(f"seed002: unknown path {self.path!r}; use one of {', '.join(PATHS)}")
         get_material(self.material)  # raises naming the choices
         if not (self.duration_s > 0 and self.speed_m_s > 0 and self.dt_s > 0):
