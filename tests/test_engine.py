@@ -80,6 +80,25 @@ def test_every_snapshot_field_round_trips_through_the_shared_layout() -> None:
     assert not empty.alive and empty.robot == "panda" and empty.model == ""
 
 
+def test_the_recorded_tick_and_its_json_schema_come_from_one_table(tmp_path: Path) -> None:
+    """The recording's tick columns are listed once: the schema written into the file and
+    each tick's record carry the same names, in the same order, of the declared JSON types."""
+    import json
+
+    from teleop.record.recording import _TICK_SCHEMA, TICK_COLUMNS, tick_record
+    from teleop.session import Session
+
+    names = [name for name, _, _ in TICK_COLUMNS]
+    assert list(_TICK_SCHEMA["properties"]) == names
+    with Session(Config()) as session:
+        record = tick_record(session.step(session.dt_s))
+    assert list(record) == names
+    python_types = {"integer": int, "number": float, "array": list, "boolean": bool, "string": str}
+    for name, kind, _ in TICK_COLUMNS:
+        assert isinstance(record[name], python_types[kind]), name
+    json.dumps(record)  # JSON as it stands
+
+
 def test_the_seqlock_reader_skips_a_frame_left_mid_write_and_never_raises() -> None:
     """A writer preempted mid-write leaves the sequence odd: the reader waits a bounded time,
     then returns the last good copy (None before any) and counts the skip."""

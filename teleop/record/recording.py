@@ -15,6 +15,7 @@ from __future__ import annotations
 import importlib.metadata
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -37,27 +38,6 @@ _CHUNK_BYTES = 200_000
 _FLUSH_EVERY_TICKS = 500
 _VERSIONED_PACKAGES = ("numpy", "pybullet", "pin", "scipy")
 
-_TICK_SCHEMA = {
-    "type": "object",
-    "title": "telehaptics.Tick",
-    "properties": {
-        "step": {"type": "integer"},
-        "t_s": {"type": "number"},
-        "raw_target_m": {"type": "array"},
-        "q_rad": {"type": "array"},
-        "contact_force_n": {"type": "array"},
-        "rendered_force_n": {"type": "array"},
-        "feedback_force_n": {"type": "array"},
-        "normal_force_n": {"type": "number"},
-        "ramp": {"type": "number"},
-        "handle_m": {"type": "array"},
-        "filtered_m": {"type": "array"},
-        "clutched": {"type": "boolean"},
-        "in_contact": {"type": "boolean"},
-        "contact_body": {"type": "string"},
-        "model": {"type": "string"},
-    },
-}
 _EVENT_SCHEMA = {"type": "object", "title": "telehaptics.Event"}
 
 
@@ -81,25 +61,36 @@ def _floats(a: npt.NDArray[np.float64]) -> list[float | None]:
     return [x if math.isfinite(x) else None for x in np.asarray(a, dtype=float).tolist()]
 
 
+# What a recording keeps of one tick (inputs for the replay, outputs to compare), defined once:
+# (name, JSON type, how to read it from the snapshot). The tick's JSON schema and `tick_record`
+# both come from this table, so a column added here is in both.
+TICK_COLUMNS: tuple[tuple[str, str, Callable[[StepSnapshot], Any]], ...] = (
+    ("step", "integer", lambda s: s.step),
+    ("t_s", "number", lambda s: s.t_s),
+    ("raw_target_m", "array", lambda s: _floats(s.raw_target_m)),
+    ("q_rad", "array", lambda s: s.q_rad.tolist()),
+    ("contact_force_n", "array", lambda s: s.contact.force_world_n.tolist()),
+    ("rendered_force_n", "array", lambda s: np.asarray(s.render.contact_force_n).tolist()),
+    ("feedback_force_n", "array", lambda s: s.feedback_force_n.tolist()),
+    ("normal_force_n", "number", lambda s: s.render.normal_force_n),
+    ("ramp", "number", lambda s: s.render.ramp),
+    ("handle_m", "array", lambda s: s.handle_m.tolist()),
+    ("filtered_m", "array", lambda s: s.filtered_target_m.tolist()),
+    ("clutched", "boolean", lambda s: s.clutched),
+    ("in_contact", "boolean", lambda s: s.contact.in_contact),
+    ("contact_body", "string", lambda s: s.contact.body),
+    ("model", "string", lambda s: s.render.model),
+)
+_TICK_SCHEMA = {
+    "type": "object",
+    "title": "telehaptics.Tick",
+    "properties": {name: {"type": kind} for name, kind, _ in TICK_COLUMNS},
+}
+
+
 def tick_record(s: StepSnapshot) -> dict[str, Any]:
-    """What a recording keeps of one tick (inputs for the replay, outputs to compare)."""
-    return {
-        "step": s.step,
-        "t_s": s.t_s,
-        "raw_target_m": _floats(s.raw_target_m),
-        "q_rad": s.q_rad.tolist(),
-        "contact_force_n": s.contact.force_world_n.tolist(),
-        "rendered_force_n": np.asarray(s.render.contact_force_n).tolist(),
-        "feedback_force_n": s.feedback_force_n.tolist(),
-        "normal_force_n": s.render.normal_force_n,
-        "ramp": s.render.ramp,
-        "handle_m": s.handle_m.tolist(),
-        "filtered_m": s.filtered_target_m.tolist(),
-        "clutched": s.clutched,
-        "in_contact": s.contact.in_contact,
-        "contact_body": s.contact.body,
-        "model": s.render.model,
-    }
+    """What a recording keeps of one tick (`TICK_COLUMNS`)."""
+    return {name: read(s) for name, _, read in TICK_COLUMNS}
 
 
 class Recorder:
