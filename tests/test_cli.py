@@ -21,6 +21,7 @@ def _run(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("robot", ["panda", "tx60l"])
 def test_bench_json_prints_exactly_one_object_with_the_documented_keys(robot: str) -> None:
     proc = _run("bench", "--robot", robot, "--steps", "300", "--seconds", "0.3", "--json")
@@ -39,6 +40,7 @@ def test_bench_json_prints_exactly_one_object_with_the_documented_keys(robot: st
     assert paced["max_gap_us"] >= 900.0  # ticks are paced, never back to back
 
 
+@pytest.mark.slow
 def test_bench_scan_json_has_the_documented_keys() -> None:
     proc = _run("bench", "--scan", "--repeats", "1", "--steps", "300", "--json")
     assert proc.returncode == 0, proc.stderr
@@ -60,6 +62,7 @@ def test_bench_scan_json_has_the_documented_keys() -> None:
     assert 0.0 < r["chamfer_mm"] < 1.0 and r["press_force_rms_n"] >= 0.0
 
 
+@pytest.mark.slow
 def test_bench_table_is_the_default() -> None:
     proc = _run("bench", "--steps", "200", "--seconds", "0")
     assert proc.returncode == 0, proc.stderr
@@ -75,6 +78,7 @@ def test_unknown_robot_is_a_clear_error_in_both_modes() -> None:
     assert proc.returncode == 2 and "ur5" in proc.stderr and "panda, tx60l" in proc.stderr
 
 
+@pytest.mark.slow
 def test_bad_numbers_are_refused() -> None:
     proc = _run("bench", "--steps", "0", "--json")
     assert proc.returncode == 2 and "--steps" in json.loads(proc.stdout)["error"]

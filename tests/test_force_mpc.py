@@ -49,6 +49,7 @@ def test_effective_stiffness_is_the_series_of_contact_and_loop() -> None:
     assert effective_stiffness(float("nan"), 2e4) == 2e4
 
 
+@pytest.mark.slow
 def test_the_mpc_respects_f_max_crossing_from_wood_to_sponge(panda: RobotModel) -> None:
     bounded = run_crossing(panda, "panda", "mpc", 12.0, max_force_n=16.0)
     moving = bounded["t_s"] >= bounded["settle_s"]
@@ -72,6 +73,7 @@ def test_the_paper_table3_is_encoded_as_printed() -> None:
     assert rows[("cfe", "sponge", 15.0)]["sd_n"] == pytest.approx((0.70 + 0.62 + 0.69 + 0.64) / 4)
 
 
+@pytest.mark.slow
 def test_seed000_continuous_small_has_the_documented_keys(tmp_path) -> None:
     from teleop.experiments.seed000 import run_continuous
 

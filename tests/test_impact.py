@@ -18,6 +18,7 @@ from teleop.experiments.impact import run_case
 BASE = Config(robot=RobotConfig("panda"), haptics=HapticsConfig())
 
 
+@pytest.mark.slow
 def test_variable_stiffness_lowers_the_onset_peak_at_0_1_m_s(panda: RobotModel) -> None:
     off, _ = run_case(BASE, 0.1, ramp=False, lowpass=False, passivity=False, robot=panda)
     on, _ = run_case(BASE, 0.1, ramp=True, lowpass=False, passivity=False, robot=panda)
@@ -37,6 +38,7 @@ def test_passivity_controller_keeps_the_injected_energy_non_positive(panda: Robo
     assert with_pc["energy_injected_j"] <= 1e-9
 
 
+@pytest.mark.slow
 def test_experiment_command_writes_table_and_plot(tmp_path: Path) -> None:
     exe = Path(sys.executable).with_name("telehaptics")
     proc = subprocess.run(

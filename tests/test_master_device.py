@@ -214,6 +214,7 @@ def test_events_round_trip_and_name_bad_fields() -> None:
         event_from_dict({"kind": "material", "object": "block", "material": "x", "colour": 1})
 
 
+@pytest.mark.slow
 def test_device_master_in_contact_pops_up_and_the_ramp_softens_it(panda) -> None:
     """003: at contact the handle is pushed off the operator's target; S(t) makes that gentler."""
 

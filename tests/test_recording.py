@@ -49,6 +49,7 @@ def test_the_slide_crosses_the_four_materials_in_seed_000_order() -> None:
     assert order == ["slab_0_wood", "slab_1_silica_gel", "slab_2_foam", "slab_3_sponge"]
 
 
+@pytest.mark.slow
 def test_a_changed_recording_is_caught(tmp_path: Path) -> None:
     """Replay compares against the file: forces edited in the file are reported."""
     script = load_script(ROOT / "scenarios/press_block.toml")
@@ -110,6 +111,7 @@ def test_a_missing_script_is_named(tmp_path: Path) -> None:
         load_script(tmp_path / "nothing.toml")
 
 
+@pytest.mark.slow
 def test_nan_samples_in_a_recording_are_replayed_as_rejections(tmp_path: Path) -> None:
     """A recorded non-finite target (stored as null) is refused again on replay, not propagated."""
     path = tmp_path / "press.mcap"
@@ -180,6 +182,7 @@ with Session(script.config, source=script.source()) as session:
 """
 
 
+@pytest.mark.slow
 def test_a_killed_session_loses_at_most_the_last_second(tmp_path: Path) -> None:
     """SIGKILL mid-run: the file still opens and holds all but the last <= 1,000 ticks."""
     script = tmp_path / "long.toml"
@@ -205,6 +208,7 @@ def test_a_killed_session_loses_at_most_the_last_second(tmp_path: Path) -> None:
     assert recording.header["provenance"]["script"] == "kill test"
 
 
+@pytest.mark.slow
 def test_run_and_replay_commands(tmp_path: Path) -> None:
     out = tmp_path / "tap.mcap"
     proc = subprocess.run(
@@ -244,6 +248,7 @@ def test_run_and_replay_commands(tmp_path: Path) -> None:
     assert proc.returncode == 2 and "none.mcap" in json.loads(proc.stdout)["error"]
 
 
+@pytest.mark.slow
 def test_filter_bench_command() -> None:
     proc = subprocess.run(
         [str(TELEHAPTICS), "bench", "--filters", "--json"],

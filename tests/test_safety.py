@@ -135,6 +135,7 @@ def test_force_cap_hand_values():
     assert not moved and same[2] == -0.01
 
 
+@pytest.mark.slow
 def test_a_deep_press_is_capped_at_the_force_limit():
     """A press 30 mm into the block would push 105 N (K_C 3500 N/m): the cap holds ~50 N.
 

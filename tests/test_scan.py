@@ -86,6 +86,7 @@ def test_a_scan_repeats_for_its_seed(world: PhysicsWorld) -> None:
     assert not np.array_equal(a.points_world_m, c.points_world_m)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method, chamfer_mm", [("ball_pivoting", 1.0), ("poisson", 1.5)])
 def test_the_reconstruction_is_close_to_the_true_geometry(
     world: PhysicsWorld, method: str, chamfer_mm: float

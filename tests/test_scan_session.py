@@ -23,6 +23,7 @@ def _press(session: Session, steps: int) -> np.ndarray:
     return np.array([session.step(session.dt_s).feedback_force_n for _ in range(steps)])
 
 
+@pytest.mark.slow
 def test_the_proxy_on_the_true_boxes_renders_what_pybullet_renders(panda: RobotModel) -> None:
     # With no skin the proxy's contact (sphere against the box mesh) is pybullet's own: the
     # same press gives the same feedback. This checks the proxy against an independent model.
@@ -35,6 +36,7 @@ def test_the_proxy_on_the_true_boxes_renders_what_pybullet_renders(panda: RobotM
     assert np.sqrt(np.mean(np.sum((proxied - truth) ** 2, axis=1))) < 1e-3
 
 
+@pytest.mark.slow
 def test_an_obstacle_changes_the_scanned_surface_within_one_scan(panda: RobotModel) -> None:
     with Session(_config("scan"), robot=panda) as session:
         surface = session.surface
@@ -60,6 +62,7 @@ def test_an_obstacle_changes_the_scanned_surface_within_one_scan(panda: RobotMod
         assert not old.in_contact and new.in_contact and new.body == "post"
 
 
+@pytest.mark.slow
 def test_a_scan_session_presses_the_block_close_to_the_true_one(panda: RobotModel) -> None:
     with Session(_config("primitives"), robot=panda) as prim:
         truth = _press(prim, 2500)

@@ -32,6 +32,7 @@ def _check(result: dict) -> None:
         assert Path(plot).stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_seed001_inclined_through_the_cli(tmp_path) -> None:
     proc = subprocess.run(
         [
@@ -56,6 +57,7 @@ def test_seed001_inclined_through_the_cli(tmp_path) -> None:
     assert (tmp_path / "seed001-inclined" / "seed001-inclined.json").exists()
 
 
+@pytest.mark.slow
 def test_seed001_curved_tracks_the_cylinder(tmp_path) -> None:
     result = run_seed001(Seed001Case("curved", length_m=0.02), tmp_path)
     _check(result)

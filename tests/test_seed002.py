@@ -125,6 +125,7 @@ def test_tracking_error_against_the_paper(setup, tmp_path: Path):
     assert PERTURBATION_START_S == 4.0
 
 
+@pytest.mark.slow
 def test_dataset_is_deterministic_and_documented(tmp_path: Path):
     spec = DatasetSpec(materials=("steel", "ice"), paths=("rectangular",), duration_s=0.6, seed=3)
     a = write_dataset(tmp_path / "a", spec, workers=2)
@@ -162,6 +163,7 @@ def test_dataset_errors_name_the_problem(tmp_path: Path):
         DatasetSpec(materials=("gold",)).runs()
 
 
+@pytest.mark.slow
 def test_classifier_separates_steel_from_teflon(two_materials: Path):
     ds = read_dataset(two_materials)
     for feature_set in ("paper", "contact"):
@@ -230,6 +232,7 @@ def _session_guesses(model: Path, material: str) -> list[tuple[str, float, float
     return guesses
 
 
+@pytest.mark.slow
 def test_session_names_the_material_while_sliding(contact_model: Path):
     """Trained on the wall simulation, the contact model names the block in a pybullet session
     (its friction and slip are what carries over)."""
@@ -241,6 +244,7 @@ def test_session_names_the_material_while_sliding(contact_model: Path):
         assert all(0.0 < p <= 1.0 and lat > 0.0 for _, p, lat in guesses)
 
 
+@pytest.mark.slow
 def test_cli_experiment_json(tmp_path: Path):
     """`telehaptics experiment seed002 --json`: one JSON object with the issue's keys."""
     cmd = [

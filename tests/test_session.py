@@ -31,6 +31,7 @@ def _run(
     return snaps
 
 
+@pytest.mark.slow
 def test_two_runs_of_the_same_script_are_identical_bit_for_bit(robot: RobotModel) -> None:
     """2,000 steps (approach and first contact): joint trajectories and forces are equal."""
     a, b = _run(robot, 2000), _run(robot, 2000)

@@ -58,6 +58,7 @@ def test_000_eq5_linearisation_matches_finite_differences(panda: RobotModel) -> 
     assert np.abs(A[n : 2 * n, n : 2 * n] - np.eye(n)).max() > 1e-3
 
 
+@pytest.mark.slow
 def test_the_ekf_recovers_the_simulated_stiffness(panda: RobotModel) -> None:
     # Silica gel is simulated as a linear contact spring of known stiffness (Hertz linearised at
     # 5 mm): from a prior 6x off, the estimate is within 10 % of it after 2 s of pressing.
@@ -83,6 +84,7 @@ def test_the_ekf_recovers_the_simulated_stiffness(panda: RobotModel) -> None:
     assert state.stiffness_std_n_per_m < 0.05 * truth
 
 
+@pytest.mark.slow
 def test_seed000_single_point_orders_the_materials(tmp_path) -> None:
     result = run_single_point("panda", ("foam", "sponge"), hold_s=1.5, out_dir=tmp_path)
     assert result["ordered"] and result["order_by_estimate"] == ["foam", "sponge"]
@@ -93,6 +95,7 @@ def test_seed000_single_point_orders_the_materials(tmp_path) -> None:
         run_single_point("panda", ("unobtainium",), hold_s=1.0)
 
 
+@pytest.mark.slow
 def test_seed000_palpation_follows_the_muscle(tmp_path) -> None:
     from teleop.experiments.seed000 import run_palpation
 
