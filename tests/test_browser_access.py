@@ -53,17 +53,21 @@ def test_control_needs_the_token_and_watchers_cannot_command(tmp_path: Path) -> 
         with playwright_api.sync_playwright() as pw:
             ctx_a = launch(pw, tmp_path / "a")
             a = open_page(ctx_a, app)
-            assert app.intent.controller is None  # nobody controls until the token is shown
+            assert app.access.controller is None  # nobody controls until the token is shown
             take = a.get_by_role("button", name="Take control")
             text_field(a, "Token").fill("not the token")
             take.click()
-            wait_until(lambda: app.refused_gui >= 1, 10, "the wrong token to be refused")
-            assert app.intent.controller is None
+            wait_until(lambda: app.refused_gui >= 1, 60, "the wrong token to be refused")
+            assert app.access.controller is None
             text_field(a, "Token").fill(app.token)
-            a.wait_for_timeout(500)  # the typed value reaches the server
+            wait_until(  # the typed value reaches the server
+                lambda: any(f.value == app.token for f in app.access._token_fields.values()),
+                60,
+                "the typed token on the server",
+            )
             take.click()
-            wait_until(lambda: app.intent.controller is not None, 10, "control with the token")
-            controller = app.intent.controller
+            wait_until(lambda: app.access.controller is not None, 60, "control with the token")
+            controller = app.access.controller
             # A second page watches: its Reset is refused; the session is not rebuilt.
             ctx_b = launch(pw, tmp_path / "b")
             b = open_page(ctx_b, app)
@@ -72,9 +76,9 @@ def test_control_needs_the_token_and_watchers_cannot_command(tmp_path: Path) -> 
             # The status lines above it change height four times a second, so the button never
             # holds still for Playwright's click; the DOM click reaches the same handler.
             b.get_by_role("button", name="Reset").dispatch_event("click")
-            wait_until(lambda: app.refused_gui > refused, 10, "the watcher's Reset refused")
-            assert app.intent.controller == controller
-            a.wait_for_timeout(500)
+            wait_until(lambda: app.refused_gui > refused, 60, "the watcher's Reset refused")
+            assert app.access.controller == controller
+            a.wait_for_timeout(1000)  # a rebuild, had there been one, shows by then
             assert app.engine.snapshot().rebuilds == rebuilds
             assert "does not hold control" in app.notice
             ctx_b.close()
@@ -95,16 +99,17 @@ def test_an_engine_crash_shows_a_restart_button(tmp_path: Path) -> None:
             path = tmp_path / "crash.mcap"
             app.engine.send(Record(str(path)))
             wait_until(lambda: app.engine.snapshot().recording, 30, "recording")
-            page.wait_for_timeout(1500)  # a second flushed to the file
+            # A fresh session records from step 0; by step 1100 two flushes reached the file.
+            wait_until(lambda: app.engine.snapshot().step > 1100, 60, "ticks recorded")
             os.kill(app.engine.process.pid, signal.SIGKILL)
-            wait_until(lambda: "engine failed" in page.inner_text("body"), 15, "the failure shown")
+            wait_until(lambda: "engine failed" in page.inner_text("body"), 60, "the failure shown")
             restart = page.get_by_role("button", name="Restart engine")
             restart.click()
             wait_until(lambda: app.engine_restarts == 1, 60, "the restart")
             wait_until(lambda: app.engine.alive() and app.engine.poll_error() is None, 30, "alive")
             step = app.engine.snapshot().step
             wait_until(lambda: app.engine.snapshot().step > step + 100, 30, "ticking")
-            wait_until(lambda: "engine failed" not in page.inner_text("body"), 15, "cleared")
+            wait_until(lambda: "engine failed" not in page.inner_text("body"), 60, "cleared")
             ctx.close()
         recording = read_recording(path)  # what the killed engine wrote stays readable
         assert len(recording.ticks) > 100

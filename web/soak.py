@@ -103,18 +103,18 @@ def run_soak(
         app.play(Playable("soak", path, events, total_s + 60.0))
 
         def pids() -> dict[str, int]:
-            out = {"ui": os.getpid(), "engine": app.engine.process.pid}
+            processes = {"engine": app.engine.process.pid}
             worker = app.engine.scan_worker
             if worker is not None:
-                out["scan_worker"] = worker.process.pid
-            return out
+                processes["scan_worker"] = worker.process.pid
+            return {"ui": os.getpid(), **{n: p for n, p in processes.items() if p is not None}}
 
         start = time.monotonic()
         snap0 = app.engine.snapshot()
         step0 = snap0.step
         dropped0 = snap0.dropped
         baseline: dict[str, tuple[float, int]] | None = None
-        per_minute = []
+        per_minute: list[dict[str, Any]] = []
         next_line = start + min(60.0, total_s)
         while True:
             now = time.monotonic()
@@ -122,7 +122,7 @@ def run_soak(
                 baseline = {name: (_rss_mb(pid), _fds(pid)) for name, pid in pids().items()}
             if now >= next_line or now - start >= total_s:
                 snap = app.engine.snapshot()
-                sample = {
+                sample: dict[str, Any] = {
                     "minute": round((now - start) / 60.0, 2),
                     "rss_mb": {n: round(_rss_mb(p), 1) for n, p in pids().items()},
                     "fds": {n: _fds(p) for n, p in pids().items()},

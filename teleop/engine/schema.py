@@ -12,6 +12,7 @@ Index 0 of the shared array is the seqlock's sequence number (see `teleop.engine
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
@@ -65,9 +66,14 @@ def _flag() -> Any:
     return field(default=False, metadata={_SLOT: Slot("flag")})
 
 
-def _vector(size: int) -> dict[str, Any]:
-    """`field` arguments of a float vector of a fixed size (zeros by default)."""
-    return {"default_factory": lambda: np.zeros(size), "metadata": {_SLOT: Slot("vector", size)}}
+def _zeros(size: int) -> Callable[[], npt.NDArray[np.float64]]:
+    """The default factory of a vector field."""
+    return lambda: np.zeros(size)
+
+
+def _vector(size: int) -> dict[str, Slot]:
+    """The metadata of a float vector field of a fixed size."""
+    return {_SLOT: Slot("vector", size)}
 
 
 def _counts(size: int) -> Any:
@@ -92,18 +98,30 @@ class EngineSnapshot:
     t_s: float = _number()
     robot: str = _choice(ROBOT_NAMES)
     nq: int = _count()
-    q_rad: npt.NDArray[np.float64] = field(**_vector(MAX_JOINTS))  # the first `nq` are the robot's
+    q_rad: npt.NDArray[np.float64] = field(
+        default_factory=_zeros(MAX_JOINTS), metadata=_vector(MAX_JOINTS)
+    )  # the first `nq` are the robot's
     # The mapping as it stands: the master origin's place in the world and the scale.
-    anchor_world_m: npt.NDArray[np.float64] = field(**_vector(3))
+    anchor_world_m: npt.NDArray[np.float64] = field(default_factory=_zeros(3), metadata=_vector(3))
     scale: float = _number(1.0)
-    tool_world_m: npt.NDArray[np.float64] = field(**_vector(3))
-    slave_target_world_m: npt.NDArray[np.float64] = field(**_vector(3))
+    tool_world_m: npt.NDArray[np.float64] = field(default_factory=_zeros(3), metadata=_vector(3))
+    slave_target_world_m: npt.NDArray[np.float64] = field(
+        default_factory=_zeros(3), metadata=_vector(3)
+    )
     # The master's handle and the operator's target, mapped into the world.
-    handle_world_m: npt.NDArray[np.float64] = field(**_vector(3))
-    master_target_world_m: npt.NDArray[np.float64] = field(**_vector(3))
-    contact_point_world_m: npt.NDArray[np.float64] = field(**_vector(3))
-    contact_force_world_n: npt.NDArray[np.float64] = field(**_vector(3))
-    feedback_force_n: npt.NDArray[np.float64] = field(**_vector(3))  # on the master (world-aligned)
+    handle_world_m: npt.NDArray[np.float64] = field(default_factory=_zeros(3), metadata=_vector(3))
+    master_target_world_m: npt.NDArray[np.float64] = field(
+        default_factory=_zeros(3), metadata=_vector(3)
+    )
+    contact_point_world_m: npt.NDArray[np.float64] = field(
+        default_factory=_zeros(3), metadata=_vector(3)
+    )
+    contact_force_world_n: npt.NDArray[np.float64] = field(
+        default_factory=_zeros(3), metadata=_vector(3)
+    )
+    feedback_force_n: npt.NDArray[np.float64] = field(
+        default_factory=_zeros(3), metadata=_vector(3)
+    )  # on the master (world-aligned)
     normal_force_n: float = _number()
     friction_n: float = _number()
     ramp: float = _number()
@@ -138,8 +156,12 @@ class EngineSnapshot:
     # while a scan was in the worker.
     scan_work_max_ms: float = _number()
     ticks_during_scan: int = _count()
-    estimated_force_world_n: npt.NDArray[np.float64] = field(**_vector(3))
-    predicted_normal: npt.NDArray[np.float64] = field(**_vector(3))
+    estimated_force_world_n: npt.NDArray[np.float64] = field(
+        default_factory=_zeros(3), metadata=_vector(3)
+    )
+    predicted_normal: npt.NDArray[np.float64] = field(
+        default_factory=_zeros(3), metadata=_vector(3)
+    )
     controller_mode: str = _choice(CONTROLLER_MODES)
     stiffness_n_per_m: float = _number(math.nan)
     stiffness_std_n_per_m: float = _number(math.nan)
@@ -158,7 +180,9 @@ class EngineSnapshot:
     faults: int = _count()
     faulted: bool = _flag()
     resume_distance_m: float = _number()
-    fault_pose_world_m: npt.NDArray[np.float64] = field(**_vector(3))
+    fault_pose_world_m: npt.NDArray[np.float64] = field(
+        default_factory=_zeros(3), metadata=_vector(3)
+    )
     last_stall_ms: float = _number()
     limit_hits: tuple[int, ...] = _counts(len(LIMIT_NAMES))
 

@@ -1,0 +1,249 @@
+"""The page's 3-D scene: the robot, the world's objects, the gizmo, the handle, the force arrows
+and the scan's cloud, drawn where the engine's snapshot says they are (world frame; the page
+does no mapping math)."""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import viser
+from viser.extras import ViserUrdf
+
+from scene.materials import get_material
+from scene.robots import load_robot, tool_pose
+from scene.world import layout_for, preset_boxes
+from teleop.config import Config
+from teleop.engine import EngineSnapshot
+from teleop.engine.commands import ScanReady
+
+CLOUD_COLOURS = ("height", "material")
+
+
+def cloud_colours(
+    points_m: npt.NDArray[np.float64],
+    labels: npt.NDArray[np.int_],
+    label_materials: list[str],
+    by: str,
+) -> npt.NDArray[np.uint8]:
+    """(N, 3) uint8 colours of the scan points: by height (a viridis ramp) or by material.
+
+    Args:
+        points_m: (N, 3) the points.
+        labels: (N,) index into `label_materials`.
+        label_materials: each label's material name ("" for something without one: grey).
+        by: "height" or "material".
+    """
+    if by not in CLOUD_COLOURS:
+        raise ValueError(f"cloud colours: by={by!r}; use one of {CLOUD_COLOURS}")
+    if points_m.shape[0] == 0:
+        return np.zeros((0, 3), dtype=np.uint8)
+    if by == "height":
+        from matplotlib import colormaps
+
+        z = points_m[:, 2]
+        span = float(z.max() - z.min()) or 1.0
+        rgb = colormaps["viridis"]((z - z.min()) / span)[:, :3]
+    else:
+        table = np.array(
+            [get_material(m).color_rgb if m else (0.6, 0.6, 0.6) for m in label_materials]
+        )
+        rgb = table[labels]
+    return (255 * rgb).astype(np.uint8)
+
+
+class SceneView:
+    """The scene nodes of the page and how they are drawn from an `EngineSnapshot`.
+
+    Args:
+        server: the viser server.
+        config: the session's configuration (robot, scene).
+        on_drag: the gizmo's update callback (it only records intent).
+
+    Attributes:
+        anchor: (3,) the tool's home position, where the gizmo starts (world frame).
+        cloud_version: the scan version the page shows (0: none yet, or pushed again next).
+        cloud_pushes: clouds pushed to the page.
+    """
+
+    def __init__(self, server: viser.ViserServer, config: Config, on_drag: Callable[[Any], None]):
+        self.server = server
+        self._on_drag = on_drag
+        self._urdf: ViserUrdf | None = None
+        self._cloud_node: Any = None
+        self.object_nodes: dict[str, Any] = {}
+        self.cloud_pushes = 0
+        self.build(config)
+
+    def build(self, config: Config) -> None:
+        """Draws the robot at home, the table, the preset's objects, the gizmo and the arrows
+        (again after a robot or preset change)."""
+        self.material_set = config.scene.material_set
+        robot = load_robot(config.robot)
+        self.robot = robot
+        self.anchor = tool_pose(robot, robot.home_q_rad).translation.copy()
+        scene = self.server.scene
+        if self._urdf is not None:
+            with warnings.catch_warnings():
+                # ViserUrdf removes each link after its parent already took it along.
+                warnings.simplefilter("ignore", UserWarning)
+                self._urdf.remove()
+        self._urdf = ViserUrdf(self.server, robot.urdf_path, root_node_name="/robot")
+        self._urdf.update_cfg(robot.home_q_rad)
+        layout = layout_for(robot, config.scene)
+        tx, ty, tz = layout.table_half_extents_m
+        scene.add_box(
+            "/world/table",
+            color=(150, 115, 80),
+            dimensions=(2 * tx, 2 * ty, 2 * tz),
+            position=layout.table_center_m,
+        )
+        for handle in self.object_nodes.values():
+            handle.remove()
+        self.object_nodes = {}
+        self.cloud_version = 0  # a new scene: the next scan is pushed whatever its version
+        for spec in preset_boxes(layout, config.scene):
+            self.add_object(
+                spec.name,
+                spec.center_m,
+                spec.half_extents_m,
+                spec.material,
+                spec.shape,
+                spec.orientation_xyzw,
+            )
+        self.target = scene.add_transform_controls(
+            "/target",
+            scale=0.12,
+            disable_rotations=True,
+            position=self.anchor,
+        )
+        self.target.on_update(self._on_drag)
+        self.handle = scene.add_icosphere(
+            "/handle", radius=0.012, color=(60, 140, 255), position=self.anchor
+        )
+        # After a fault: where to bring the master back to (hidden otherwise).
+        self.fault_ghost = scene.add_icosphere(
+            "/fault_pose", radius=0.02, color=(255, 150, 0), opacity=0.5, visible=False
+        )
+        self.contact_arrow = scene.add_arrows(
+            "/contact_force",
+            np.zeros((1, 2, 3)),
+            (230, 60, 40),
+            shaft_radius=0.004,
+            head_radius=0.01,
+            head_length=0.02,
+        )
+        self.offset_line = scene.add_line_segments(
+            "/handle_offset", np.zeros((1, 2, 3)), (60, 140, 255), thickness=0.002
+        )
+        self.normal_arrow = scene.add_arrows(
+            "/predicted_normal",
+            np.zeros((1, 2, 3)),
+            (40, 170, 60),
+            shaft_radius=0.003,
+            head_radius=0.008,
+            head_length=0.015,
+        )
+        self.feedback_arrow = scene.add_arrows(
+            "/feedback_force",
+            np.zeros((1, 2, 3)),
+            (60, 140, 255),
+            shaft_radius=0.004,
+            head_radius=0.01,
+            head_length=0.02,
+        )
+
+    def add_object(
+        self,
+        name: str,
+        center: Any,
+        half: Any,
+        material_name: str,
+        shape: str = "box",
+        xyzw: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0),
+    ) -> None:
+        """Draws a scene object (a preset's, or an obstacle the engine reports)."""
+        material = get_material(material_name, self.material_set)
+        r, g, b = (int(255 * c) for c in material.color_rgb)
+        color = (r, g, b)
+        wxyz = (xyzw[3], xyzw[0], xyzw[1], xyzw[2])
+        if shape == "cylinder":
+            import trimesh
+
+            mesh = trimesh.creation.cylinder(radius=half[0], height=2 * half[2], sections=64)
+            self.object_nodes[name] = self.server.scene.add_mesh_simple(
+                f"/world/{name}",
+                np.asarray(mesh.vertices, dtype=np.float32),
+                np.asarray(mesh.faces, dtype=np.uint32),
+                color=color,
+                wxyz=wxyz,
+                position=tuple(center),
+            )
+            return
+        self.object_nodes[name] = self.server.scene.add_box(
+            f"/world/{name}",
+            color=color,
+            dimensions=tuple(2 * h for h in half),
+            wxyz=wxyz,
+            position=tuple(center),
+        )
+
+    def show_scan(self, scan: ScanReady, show_cloud: bool, colour_by: str) -> str:
+        """Draws a scan's objects and pushes its cloud (or removes it when hidden).
+
+        Returns:
+            A line for the status line when the cloud could not be shown, else "".
+        """
+        for name, center, half, material in scan.objects:
+            if name == "table":
+                continue
+            node = self.object_nodes.get(name)
+            if node is None:
+                self.add_object(name, center, half, material)  # an obstacle appeared
+            else:
+                node.position = tuple(center)  # it may have moved
+        if not show_cloud:
+            if self._cloud_node is not None:
+                self._cloud_node.remove()
+                self._cloud_node = None
+            return ""
+        from teleop.engine.scan_worker import load_cloud
+
+        try:
+            points, labels = load_cloud(scan.path)
+        except (OSError, ValueError, KeyError) as err:  # the folder went with a stopped engine
+            return f"cannot show scan {scan.version}: {err}"
+        materials = scan.materials
+        label_materials = [materials.get(name, "") for name in scan.label_names]
+        colours = cloud_colours(points, labels, label_materials, colour_by)
+        self._cloud_node = self.server.scene.add_point_cloud(
+            "/scan/cloud", points, colours, point_size=0.004, point_shape="rounded"
+        )
+        self.cloud_pushes += 1
+        return ""
+
+    def draw(self, snap: EngineSnapshot) -> None:
+        """The scene nodes where the engine says things are (world frame: no mapping here)."""
+        if self._urdf is not None and snap.nq == self.robot.nq:
+            self._urdf.update_cfg(snap.joints_rad)
+        handle_world = snap.handle_world_m
+        self.handle.position = tuple(handle_world)
+        point, force = snap.contact_point_world_m, snap.contact_force_world_n
+        self.contact_arrow.points = np.array(
+            [[point, point + 0.01 * force]] if snap.in_contact else [[point, point]]
+        )
+        feedback = snap.feedback_force_n
+        self.feedback_arrow.points = np.array([[handle_world, handle_world + 0.01 * feedback]])
+        # The assist's predicted normal (into the surface), 5 cm long, from the tool's centre.
+        tool = snap.tool_world_m
+        self.normal_arrow.points = np.array([[tool, tool + 0.05 * snap.predicted_normal]])
+        # The offset between the operator's target and the handle it pulls: contact pushes the
+        # handle off the target (with a device master), and this line shows by how much.
+        self.offset_line.points = np.array([[snap.master_target_world_m, handle_world]])
+        if snap.faulted:
+            self.fault_ghost.position = tuple(snap.fault_pose_world_m)
+        if self.fault_ghost.visible != snap.faulted:
+            self.fault_ghost.visible = snap.faulted
