@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from scene.robots import robot_spec
 from teleop.config import Config
 from teleop.config_io import apply_overrides, config_from_dict, config_to_dict
 from teleop.engine.commands import (
@@ -391,8 +392,6 @@ class EngineLoop:
         self.session.command(message.event)
 
     def _on_robot(self, message: SwitchRobot) -> Config:
-        from scene.robots import robot_spec
-
         config = self.config
         return replace(config, robot=replace(config.robot, name=robot_spec(message.robot).name))
 
