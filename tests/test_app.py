@@ -6,6 +6,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import pytest
+
 from teleop.config import WebConfig
 from teleop.engine import EngineConfig
 from teleop.record.scripted import load_script
@@ -15,6 +17,7 @@ from web.browser import free_port
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.slow
 def test_a_script_played_into_the_page_presses_the_block() -> None:
     from tests._host import ignoring_host_pauses
 
@@ -37,6 +40,7 @@ def test_a_script_played_into_the_page_presses_the_block() -> None:
     assert not app.engine.alive()
 
 
+@pytest.mark.slow
 def test_a_non_loopback_host_warns_that_anyone_can_drive() -> None:
     import warnings
 

@@ -25,6 +25,8 @@ from web.browser import (  # noqa: E402
     wait_until,
 )
 
+pytestmark = pytest.mark.slow  # a real process (engine, worker or browser): seconds to minutes each
+
 if not Path(CHROMIUM).exists():
     if os.environ.get("CI"):
         raise RuntimeError("Debian's chromium is missing in CI (apt-get install chromium)")

@@ -15,6 +15,8 @@ import pytest
 playwright_api = pytest.importorskip("playwright.sync_api", reason="pip install playwright")
 from web.browser import CHROMIUM, free_port, launch, open_page, wait_until  # noqa: E402
 
+pytestmark = pytest.mark.slow  # a real process (engine, worker or browser): seconds to minutes each
+
 if not Path(CHROMIUM).exists():
     if os.environ.get("CI"):
         raise RuntimeError("Debian's chromium is missing in CI (apt-get install chromium)")

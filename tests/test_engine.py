@@ -290,6 +290,7 @@ def _here(engine: Engine, offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     return Target(tuple(engine.snapshot().anchor_world_m + np.asarray(offset_m)))
 
 
+@pytest.mark.slow
 def test_engine_runs_and_follows_targets(engine: Engine) -> None:
     _wait(engine, lambda s: s.alive and s.step > 0, "the first ticks")
     start = engine.snapshot()
@@ -308,6 +309,7 @@ def test_engine_runs_and_follows_targets(engine: Engine) -> None:
     assert engine.skipped_reads >= 0 and engine.scheduler == "other"
 
 
+@pytest.mark.slow
 def test_a_host_stall_in_the_engine_process_is_noticed(engine: Engine) -> None:
     """SIGSTOP pauses the engine process as the VM's own pauses do: the next tick sees the gap,
     counts a stall and reports it; the master never moved, so the slave follows again."""
@@ -323,6 +325,7 @@ def test_a_host_stall_in_the_engine_process_is_noticed(engine: Engine) -> None:
     assert any(f.kind == "stall" and f.gap_ms >= 100.0 for f in engine.faults)
 
 
+@pytest.mark.slow
 def test_the_engine_records_a_replayable_session(engine: Engine, tmp_path: Path) -> None:
     from teleop.record.recording import read_recording
     from teleop.record.scripted import replay
@@ -349,6 +352,7 @@ def test_the_engine_records_a_replayable_session(engine: Engine, tmp_path: Path)
     assert report["ok"], (report["deviation"], recording.events[:20], recording.config.robot)
 
 
+@pytest.mark.slow
 def test_a_killed_engine_is_noticed() -> None:
     e = Engine(Config(), NO_WORKER)
     pid = e.process.pid
@@ -361,12 +365,14 @@ def test_a_killed_engine_is_noticed() -> None:
         os.kill(pid, 0)
 
 
+@pytest.mark.slow
 def test_a_bad_config_fails_at_start_with_the_engines_error() -> None:
     bad = replace(Config(), scene=replace(Config().scene, block_material="unobtainium"))
     with pytest.raises(EngineError, match="unobtainium"):
         Engine(bad, NO_WORKER)
 
 
+@pytest.mark.slow
 def test_an_obstacle_reaches_the_haptic_surface_without_blocking_the_engine() -> None:
     """The scan and the reconstruction (~1 s) run in the worker: the engine ticks on while the
     scan is in flight, and the most any tick spent on scan work (requests, reading the file,
@@ -392,6 +398,7 @@ def test_an_obstacle_reaches_the_haptic_surface_without_blocking_the_engine() ->
         assert snap.swap_ms > 0.0
 
 
+@pytest.mark.slow
 def test_a_scan_that_sees_nothing_is_reported_and_the_engine_goes_on() -> None:
     with Engine(Config(), EngineConfig(realtime_priority=False)) as engine:
         here = _here(engine)
@@ -415,6 +422,7 @@ def test_a_scan_that_sees_nothing_is_reported_and_the_engine_goes_on() -> None:
         assert snap.surface_mode == "simulation"
 
 
+@pytest.mark.slow
 def test_the_normal_force_assist_holds_the_force_in_the_engine() -> None:
     """The page's assist switch, as the engine gets it: a `Set` that turns on the sensorless
     drives and the hybrid controller; the operator's target only slides along x."""

@@ -105,6 +105,7 @@ def _read_bytes(tmp_path: Path, data: bytes) -> object:
     return read_recording(path)
 
 
+@pytest.mark.slow
 def test_a_recording_truncated_at_every_offset_reads_or_fails_clearly(
     tmp_path: Path, tiny_recording: bytes
 ) -> None:
@@ -230,6 +231,7 @@ def engine_loop(tmp_path_factory: pytest.TempPathFactory):
     loop.close()
 
 
+@pytest.mark.slow
 @FUZZ
 @given(commands=st.lists(_commands(), min_size=1, max_size=6))
 def test_malformed_commands_are_refused_and_the_session_runs(engine_loop, commands) -> None:
@@ -286,6 +288,7 @@ def panda_config() -> Config:
     return Config()
 
 
+@pytest.mark.slow
 @FUZZ
 @given(targets=TARGETS)
 def test_wild_master_targets_are_rejected_or_bounded(panda_config: Config, targets) -> None:

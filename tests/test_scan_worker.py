@@ -6,12 +6,15 @@ import multiprocessing as mp
 import threading
 
 import numpy as np
+import pytest
 
 from scene.robots import RobotModel
 from scene.world import PhysicsWorld, layout_for
 from teleop.config import Config
 from teleop.config_io import config_to_dict
 from teleop.engine.scan_worker import _worker_main, load_reconstruction
+
+pytestmark = pytest.mark.slow  # a real process (engine, worker or browser): seconds to minutes each
 
 
 def test_the_worker_scans_the_scene_each_request_describes(panda: RobotModel, tmp_path) -> None:

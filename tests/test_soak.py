@@ -7,6 +7,10 @@ import re
 import subprocess
 import sys
 
+import pytest
+
+pytestmark = pytest.mark.slow  # a real process (engine, worker or browser): seconds to minutes each
+
 
 def test_a_one_minute_soak_leaks_nothing_and_raises_nothing() -> None:
     proc = subprocess.run(
