@@ -34,8 +34,11 @@ def app():
     from web.app import TeleopApp
 
     # A drag that a VM pause faulted would never return to the held pose (see tests/_host.py).
+    # On a loaded host the page's 20 Hz forwarding can lapse past the 0.2 s watchdog; its hold
+    # then acts as a clutch and offsets the slave from the gizmo for the rest of the module.
+    # The watchdog has its own tests (test_engine), so here it waits 5 s.
     config = ignoring_host_pauses(replace(Config(), web=WebConfig("127.0.0.1", free_port())))
-    application = TeleopApp(config, EngineConfig(realtime_priority=False))
+    application = TeleopApp(config, EngineConfig(realtime_priority=False, watchdog_s=5.0))
     yield application
     application.stop()
     assert not application.engine.alive()
@@ -196,7 +199,9 @@ def test_switching_the_robot_loads_the_tx60l(app, page) -> None:
     page.get_by_role("combobox", name="Robot").click()
     page.get_by_role("option", name="tx60l").click()
     wait_until(lambda: app.state()["nq"] == 6, 60, "the TX60L in the engine")
-    assert app.state()["robot"] == "tx60l"
+    # The page takes the robot's name from the engine's Rebuilt reply, a graphics frame or so
+    # after the snapshot shows six joints.
+    wait_until(lambda: app.state()["robot"] == "tx60l", 60, "the page on the TX60L")
     page.wait_for_timeout(2000)
     page.screenshot(path=str(ARTIFACTS / "tx60l.png"))
 
@@ -207,9 +212,16 @@ def test_add_obstacle_rescans_and_the_page_shows_the_new_cloud(app, page) -> Non
     pushes, version = app.cloud_pushes, app.cloud_version
     page.get_by_role("button", name="Add obstacle").click()
     wait_until(lambda: app.cloud_version > version, 60, "the rescan after the obstacle")
+    # On a loaded host the scan that arrives first can be the previous test's (its rebuild
+    # rescans too); the obstacle comes with the scan after it.
+    wait_until(
+        lambda: any(name.startswith("obstacle_") for name in app.view.object_nodes),
+        60,
+        "the obstacle drawn",
+    )
     page.wait_for_timeout(1000)  # a second of graphics frames: the cloud is not pushed again
-    assert app.cloud_pushes == pushes + 1  # pushed once per scan, not every frame
-    assert any(name.startswith("obstacle_") for name in app.view.object_nodes)
+    # pushed once per scan, not every frame
+    assert app.cloud_pushes - pushes == app.cloud_version - version >= 1
     scan = app.engine.scan
     assert scan is not None
     assert any(name.startswith("obstacle_") for name in scan.label_names)

@@ -281,7 +281,13 @@ def _wait(
 
 @pytest.fixture(scope="module")
 def engine() -> Iterator[Engine]:
-    with Engine(Config(), NO_WORKER) as e:
+    # Faults past 100 ms only: on a loaded host the process is descheduled for 20-90 ms many
+    # times a second, and with the 20 ms default it is faulted more often than not, so "the
+    # fault clears" is never seen. The stall test's SIGSTOP is 300 ms; the threshold's own
+    # logic is tested on a manual clock above.
+    safety = replace(Config().teleop.safety, stall_threshold_s=0.1)
+    config = replace(Config(), teleop=replace(Config().teleop, safety=safety))
+    with Engine(config, NO_WORKER) as e:
         yield e
 
 
@@ -297,15 +303,17 @@ def test_engine_runs_and_follows_targets(engine: Engine) -> None:
     for k in range(40):  # 20 Hz for 2 s, 2 cm along +y
         engine.send(_here(engine, (0.0, 0.0005 * k, 0.0)))
         time.sleep(0.05)
+    # The counters are published every 50 ticks, and a loaded host can make the test's own
+    # 20 Hz sends lapse past the watchdog (a hold the next target releases): wait on all three.
     snap = _wait(
         engine,
-        lambda s: s.tool_world_m[1] - start.anchor_world_m[1] > 0.015,
+        lambda s: s.tool_world_m[1] - start.anchor_world_m[1] > 0.015
+        and s.targets_received >= 40
+        and not s.held,
         "the tool to follow",
         target=_here(engine, (0.0, 0.02, 0.0)),
     )
     assert snap.step > start.step
-    assert snap.targets_received >= 40
-    assert not snap.held
     assert engine.skipped_reads >= 0 and engine.scheduler == "other"
 
 
@@ -317,12 +325,19 @@ def test_a_host_stall_in_the_engine_process_is_noticed(engine: Engine) -> None:
     _wait(engine, lambda s: not s.faulted, "no fault", target=here)
     faults = engine.snapshot().faults
     os.kill(engine.process.pid, signal.SIGSTOP)
-    time.sleep(0.15)
+    time.sleep(0.3)
     os.kill(engine.process.pid, signal.SIGCONT)
-    snap = _wait(engine, lambda s: s.faults > faults, "the fault", target=here)
-    assert snap.last_stall_ms >= 100.0
+    _wait(engine, lambda s: s.faults > faults, "the fault", target=here)
     _wait(engine, lambda s: not s.faulted, "the fault to clear", target=here)
-    assert any(f.kind == "stall" and f.gap_ms >= 100.0 for f in engine.faults)
+    # The reply names this gap (a host pause past 100 ms may have been reported beside it);
+    # replies are taken when the client polls.
+    _wait(
+        engine,
+        lambda s: engine.poll_error() is None
+        and any(f.kind == "stall" and f.gap_ms >= 290.0 for f in engine.faults),
+        "the stall's reply",
+        target=here,
+    )
 
 
 @pytest.mark.slow
