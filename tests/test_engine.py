@@ -458,14 +458,24 @@ def test_the_normal_force_assist_holds_the_force_in_the_engine() -> None:
             )
         )
         _wait(engine, lambda s: s.controller_mode == "hybrid_force", "the assist", 60)
-        forces = []
-        for k in range(120):  # 6 s at 20 Hz: onto the surface, then 1 cm along +x
-            x = 0.0 if k < 60 else 0.01 * (k - 60) / 60
-            engine.send(_here(engine, (x, 0.0, -0.05)))
+        # Paced by the engine's simulated time, not the wall clock: on a loaded host the engine
+        # drops ticks and a fixed 6 s of wall time may not even reach the block.
+        press = _here(engine, (0.0, 0.0, -0.05))
+        touched = _wait(engine, lambda s: s.in_contact, "contact with the block", 120, press)
+        _wait(engine, lambda s: s.t_s >= touched.t_s + 1.0, "1 s of pressing", 120, press)
+        forces: list[float] = []
+        start_t_s = engine.snapshot().t_s
+        deadline = time.monotonic() + 120.0
+        while True:  # 1 cm along +x over 3 s of simulated time, at 20 Hz
+            snap = engine.snapshot()
+            slid_s = snap.t_s - start_t_s
+            engine.send(_here(engine, (0.01 * min(1.0, slid_s / 3.0), 0.0, -0.05)))
+            if slid_s >= 1.0:
+                forces.append(float(np.linalg.norm(snap.contact_force_world_n)))
+            if slid_s >= 3.0:
+                break
+            assert time.monotonic() < deadline, f"the slide took over 120 s (t = {snap.t_s})"
             time.sleep(0.05)
-            if k >= 80:
-                forces.append(np.linalg.norm(engine.snapshot().contact_force_world_n))
-        snap = engine.snapshot()
         estimated = np.linalg.norm(snap.estimated_force_world_n)
         assert engine.poll_error() is None
     assert 1e4 < snap.stiffness_n_per_m <= 1e7  # the EKF's estimate of the rigid block
