@@ -281,11 +281,11 @@ def _wait(
 
 @pytest.fixture(scope="module")
 def engine() -> Iterator[Engine]:
-    # Faults past 100 ms only: on a loaded host the process is descheduled for 20-90 ms many
-    # times a second, and with the 20 ms default it is faulted more often than not, so "the
-    # fault clears" is never seen. The stall test's SIGSTOP is 300 ms; the threshold's own
-    # logic is tested on a manual clock above.
-    safety = replace(Config().teleop.safety, stall_threshold_s=0.1)
+    # Faults past 0.5 s only: on a loaded host (load 9 on 2 cores) the process is descheduled
+    # for 20-300 ms many times a second, and with the 20 ms default (or even 100 ms) it is
+    # faulted more often than not, so "the fault clears" is never seen. The stall test's
+    # SIGSTOP is 1 s; the threshold's own logic is tested on a manual clock above.
+    safety = replace(Config().teleop.safety, stall_threshold_s=0.5)
     config = replace(Config(), teleop=replace(Config().teleop, safety=safety))
     with Engine(config, NO_WORKER) as e:
         yield e
@@ -325,16 +325,16 @@ def test_a_host_stall_in_the_engine_process_is_noticed(engine: Engine) -> None:
     _wait(engine, lambda s: not s.faulted, "no fault", target=here)
     faults = engine.snapshot().faults
     os.kill(engine.process.pid, signal.SIGSTOP)
-    time.sleep(0.3)
+    time.sleep(1.0)
     os.kill(engine.process.pid, signal.SIGCONT)
-    _wait(engine, lambda s: s.faults > faults, "the fault", target=here)
-    _wait(engine, lambda s: not s.faulted, "the fault to clear", target=here)
-    # The reply names this gap (a host pause past 100 ms may have been reported beside it);
+    _wait(engine, lambda s: s.faults > faults, "the fault", 60, here)
+    _wait(engine, lambda s: not s.faulted, "the fault to clear", 60, here)
+    # The reply names this gap (a host pause past 0.5 s may have been reported beside it);
     # replies are taken when the client polls.
     _wait(
         engine,
         lambda s: engine.poll_error() is None
-        and any(f.kind == "stall" and f.gap_ms >= 290.0 for f in engine.faults),
+        and any(f.kind == "stall" and f.gap_ms >= 990.0 for f in engine.faults),
         "the stall's reply",
         target=here,
     )
