@@ -282,9 +282,10 @@ def _wait(
 @pytest.fixture(scope="module")
 def engine() -> Iterator[Engine]:
     # Faults past 0.5 s only: on a loaded host (load 9 on 2 cores) the process is descheduled
-    # for 20-300 ms many times a second, and with the 20 ms default (or even 100 ms) it is
-    # faulted more often than not, so "the fault clears" is never seen. The stall test's
-    # SIGSTOP is 1 s; the threshold's own logic is tested on a manual clock above.
+    # for tens of ms many times a second, and with the 20 ms default it stayed faulted. The
+    # stall test's SIGSTOP is 1 s; the threshold's own logic is tested on a manual clock above.
+    # Even so, at load ~10 that test's fault has sometimes never cleared (cause not found yet:
+    # see the README's "Under load").
     safety = replace(Config().teleop.safety, stall_threshold_s=0.5)
     config = replace(Config(), teleop=replace(Config().teleop, safety=safety))
     with Engine(config, NO_WORKER) as e:
