@@ -103,11 +103,17 @@ def test_the_seqlock_reader_skips_a_frame_left_mid_write_and_never_raises() -> N
     """A writer preempted mid-write leaves the sequence odd: the reader waits a bounded time,
     then returns the last good copy (None before any) and counts the skip."""
     buf = np.zeros(SNAPSHOT_SIZE)
-    reader = SeqlockReader(buf, wait_s=0.02)
+    fake_s = [0.0]
+
+    def now_s() -> float:
+        """A clock that moves 1 ms each time it is read: the wait is bounded by its own count."""
+        fake_s[0] += 1e-3
+        return fake_s[0]
+
+    reader = SeqlockReader(buf, wait_s=0.02, now_s=now_s)
     buf[SEQ_INDEX] = 3.0  # odd: a write in progress that never ends
-    t0 = time.monotonic()
     assert reader.read() is None
-    assert time.monotonic() - t0 < 5.0  # bounded (tens of ms; generous for a loaded host)
+    assert fake_s[0] < 0.02 + 0.005  # bounded: it gave up once wait_s had passed on its clock
     assert reader.skipped == 1
     writer = SeqlockWriter(buf)  # a new writer starts from an even number
     writer.write(EngineSnapshot(step=7, alive=True))

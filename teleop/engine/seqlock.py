@@ -10,6 +10,7 @@ the skip), so the graphics loop never blocks on, or fails because of, a stalled 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 import numpy.typing as npt
@@ -48,13 +49,19 @@ class SeqlockReader:
     Args:
         buf: (SNAPSHOT_SIZE,) the shared array.
         wait_s: how long `read` waits for a write in progress before it skips the frame.
+        now_s: the clock the wait is measured on (monotonic seconds; tests pass a fake one).
 
     Attributes:
         skipped: reads that found a write in progress for `wait_s` and returned the last copy.
     """
 
-    def __init__(self, buf: npt.NDArray[np.float64], wait_s: float = READ_WAIT_S) -> None:
-        self.buf, self.wait_s = buf, wait_s
+    def __init__(
+        self,
+        buf: npt.NDArray[np.float64],
+        wait_s: float = READ_WAIT_S,
+        now_s: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.buf, self.wait_s, self.now_s = buf, wait_s, now_s
         self.last: npt.NDArray[np.float64] | None = None
         self.skipped = 0
 
@@ -62,7 +69,7 @@ class SeqlockReader:
         """The latest consistent copy, or the last good one (None before any) when the writer
         has been mid-write for `wait_s`."""
         buf = self.buf
-        deadline = time.monotonic() + self.wait_s
+        deadline = self.now_s() + self.wait_s
         spins = 0
         while True:
             s1 = buf[SEQ_INDEX]
@@ -74,7 +81,7 @@ class SeqlockReader:
             spins += 1
             # A write takes microseconds: yield first; a longer wait is a preempted writer,
             # and sleeping then leaves it the CPU.
-            if spins > 100 and time.monotonic() >= deadline:
+            if spins > 100 and self.now_s() >= deadline:
                 self.skipped += 1
                 return self.last
             time.sleep(0 if spins < 100 else 0.0005)
