@@ -290,8 +290,6 @@ def engine() -> Iterator[Engine]:
     # Faults past 0.5 s only: on a loaded host (load 9 on 2 cores) the process is descheduled
     # for tens of ms many times a second, and with the 20 ms default it stayed faulted. The
     # stall test's SIGSTOP is 1 s; the threshold's own logic is tested on a manual clock above.
-    # Even so, at load ~10 that test's fault has sometimes never cleared (cause not found yet:
-    # see the README's "Under load").
     safety = replace(Config().teleop.safety, stall_threshold_s=0.5)
     config = replace(Config(), teleop=replace(Config().teleop, safety=safety))
     with Engine(config, NO_WORKER) as e:
@@ -329,7 +327,19 @@ def test_a_host_stall_in_the_engine_process_is_noticed(engine: Engine) -> None:
     """SIGSTOP pauses the engine process as the VM's own pauses do: the next tick sees the gap,
     counts a stall and reports it; the master never moved, so the slave follows again."""
     here = _here(engine)
-    _wait(engine, lambda s: not s.faulted, "no fault", target=here)
+    # The fault resumes once the master is back within resume_distance_m (5 mm) of where the
+    # stall caught it, and this test then holds the master at `here`: so the stall must catch
+    # the master at `here`. The test before leaves it 2 cm away; waiting on "no fault" alone
+    # let SIGSTOP land mid-move, and the fault then never cleared (CI, stop 24).
+    _wait(
+        engine,
+        lambda s: not s.faulted
+        and not s.held
+        and float(np.linalg.norm(s.master_target_world_m - np.asarray(here.world_m))) < 1e-6
+        and float(np.linalg.norm(s.handle_world_m - np.asarray(here.world_m))) < 1e-3,
+        "the master to settle at home",
+        target=here,
+    )
     faults = engine.snapshot().faults
     os.kill(engine.process.pid, signal.SIGSTOP)
     time.sleep(1.0)
