@@ -23,6 +23,9 @@ from scene.robots import ROBOT_NAMES, robot_spec
 
 # Bad input of every kind (names, numbers, files) reaches the user as one line, never a trace.
 _EXPECTED_ERRORS = (UnknownRobotError, RobotFileError, ValueError, OSError)
+# `bench --session`: the keys of teleop.bench.loop.SESSION_PRESETS (not imported here: the
+# parser must not load the simulation; a test keeps the two equal).
+BENCH_SESSIONS: tuple[str, ...] = ("default", "full")
 
 
 def _add_json(parser: argparse.ArgumentParser) -> None:
@@ -79,9 +82,12 @@ def _parser() -> argparse.ArgumentParser:
         help="time the 1 kHz haptic loop headless (free-running, then paced)",
         description=(
             "Runs Session.step with the tool pressing and sliding on the block: (a) free-running "
-            "deterministic steps, reporting steps per second and per-stage cost p50/p99; (b) a "
-            "real-time run paced to 1 kHz, reporting rate, period error p50/p99/max, the share "
-            "of ticks more than 0.5 ms late and the dropped ticks."
+            "deterministic steps, reporting steps per second and per-stage cost p50/p99, "
+            "alternating in rounds with a plain reference loop on the same task (pybullet's "
+            "Jacobian and mass matrix, a numpy impedance law) and reporting the ratio of the two "
+            "speeds; (b) a real-time run paced to --rate (1 kHz), reporting rate, period error "
+            "p50/p99/max, the share of late ticks (0.5 ms, or half the period above 1 kHz) and "
+            "the dropped ticks."
         ),
     )
     bench.add_argument(
@@ -97,7 +103,24 @@ def _parser() -> argparse.ArgumentParser:
         "--seconds",
         type=float,
         default=5.0,
-        help="length of the paced 1 kHz run in seconds (default 5; 0 skips it)",
+        help="length of the paced run in seconds (default 5; 0 skips it)",
+    )
+    bench.add_argument(
+        "--session",
+        choices=BENCH_SESSIONS,
+        default="default",
+        help="which controllers run: default (Cartesian impedance) or full (every paper's "
+        "controller: 001's sensorless drives and hybrid force controller on the estimated "
+        "force, 000's MPC force law with its stiffness EKF; headless, the MPC solves in the "
+        "tick every 4 ms and the result also reports the ticks without a solve)",
+    )
+    bench.add_argument(
+        "--rate",
+        type=float,
+        default=1000.0,
+        metavar="HZ",
+        help="loop rate: the physics step and the paced period are 1/HZ (default 1000; "
+        "> 0 and <= 10000)",
     )
     bench.add_argument(
         "--fifo",
@@ -526,6 +549,8 @@ def _dataset(args: argparse.Namespace) -> tuple[Result, Table]:
 def _bench(args: argparse.Namespace) -> tuple[Result, Table]:
     """`telehaptics bench` and its --ui, --scan and --filters variants."""
     robot_spec(args.robot)  # fail fast with the list of robots
+    if (args.ui or args.scan or args.filters) and (args.session != "default" or args.rate != 1000):
+        raise ValueError("bench: --session and --rate apply to the loop bench only")
     if args.ui:
         from web.bench_ui import run_ui_bench, ui_table
 
@@ -542,8 +567,16 @@ def _bench(args: argparse.Namespace) -> tuple[Result, Table]:
         return run_filter_bench(args.robot), filter_table
     from teleop.bench.loop import bench_table, run_bench
 
-    with _progress("paced 1 kHz", "tick") as progress:
-        result = run_bench(args.robot, args.steps, args.seconds, args.fifo, progress)
+    with _progress(f"paced {args.rate:g} Hz", "tick") as progress:
+        result = run_bench(
+            args.robot,
+            args.steps,
+            args.seconds,
+            args.fifo,
+            progress,
+            session=args.session,
+            rate_hz=args.rate,
+        )
     return result, bench_table
 
 
