@@ -10,6 +10,7 @@ import numpy.typing as npt
 import pinocchio as pin
 from scipy.linalg.lapack import dposv as _dposv
 
+from haptics.jit import kernel, matmul, matvec, spd_solve_upper
 from scene.robots import RobotModel
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -18,8 +19,6 @@ _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 # eigenvalue in the workspace (>= 0.05 for both arms at home), it only matters near singularities,
 # where it bounds Lambda instead of letting it blow up.
 SINGULAR_DAMPING = 1e-6
-_DAMPING_6 = SINGULAR_DAMPING * np.eye(6)
-_DAMPING_6.flags.writeable = False
 
 
 def spd_solve(A: npt.NDArray[np.float64], B: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
@@ -84,22 +83,20 @@ def slave_dynamics(
     assert q.shape == (robot.nq,) and qd.shape == (robot.nq,)
     model, fid = robot.model, robot.tool_frame_id
     pin.computeJointJacobians(model, data, q)
-    pin.updateFramePlacement(model, data, fid)
-    T = data.oMf[fid]
+    T = pin.updateFramePlacement(model, data, fid)
     J = pin.getFrameJacobian(model, data, fid, _LWA)
-    M = pin.crba(model, data, q).copy()
-    nle = pin.nonLinearEffects(model, data, q, qd).copy()
-    gravity = pin.computeGeneralizedGravity(model, data, q).copy()
-    MinvJT = spd_solve(M, J.T)
-    A = J @ MinvJT
-    JbarT = spd_solve(A + _DAMPING_6, MinvJT.T)
+    # pinocchio's Python bindings return copies (crba's M, nle, g): nothing here aliases `data`.
+    M = pin.crba(model, data, q)
+    nle = pin.nonLinearEffects(model, data, q, qd)
+    gravity = pin.computeGeneralizedGravity(model, data, q)
+    MinvJT, A, JbarT, v = _task_space_terms(J, M, qd)
     return SlaveDynamics(
         q=q,
         qd=qd,
-        p_world_tool=T.translation.copy(),
+        p_world_tool=T.translation.copy(),  # views into the SE3 pinocchio keeps
         R_world_tool=T.rotation.copy(),
         J=J,
-        v_world_tool=J @ qd,
+        v_world_tool=v,
         M_upper=M,
         nle=nle,
         gravity=gravity,
@@ -107,3 +104,22 @@ def slave_dynamics(
         A=A,
         JbarT=JbarT,
     )
+
+
+@kernel
+def _task_space_terms(
+    J: npt.NDArray[np.float64], M_upper: npt.NDArray[np.float64], qd: npt.NDArray[np.float64]
+) -> tuple[
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+]:
+    """M^-1 J^T, A = J M^-1 J^T, Jbar^T = (A + damping I)^-1 J M^-1 and the twist J qd."""
+    MinvJT = spd_solve_upper(M_upper, np.ascontiguousarray(J.T))
+    A = matmul(J, MinvJT)
+    A_damped = A.copy()
+    for i in range(6):
+        A_damped[i, i] += SINGULAR_DAMPING
+    JbarT = spd_solve_upper(A_damped, np.ascontiguousarray(MinvJT.T))
+    return MinvJT, A, JbarT, matvec(J, qd)

@@ -279,6 +279,18 @@ class Session:
         self.torque_saturations = 0
         # Per-stage cost of the last tick, in ns; the runners copy it out after each step.
         self.stage_ns = np.zeros(len(STAGE_NAMES), dtype=np.int64)
+        self._warm_kernels()
+
+    def _warm_kernels(self) -> None:
+        """Runs the tick's compiled kernels once at home (numba compiles them, or loads its
+        cache, on a first call), so that no tick ever waits for a compile."""
+        r = self.robot
+        q, qd = r.home_q_rad.copy(), np.zeros(r.nq)
+        dyn = slave_dynamics(r, self._data, q, qd)
+        control = cartesian_impedance(
+            r, dyn, dyn.p_world_tool, self.mapping.R_world_tool, self._gains, self.dt_s
+        )
+        enforce_joint_limits(control.tau_nm, q, qd, self._joint_limits, self._safety)
 
     @property
     def t_s(self) -> float:
@@ -359,7 +371,7 @@ class Session:
         Returns:
             The tick's snapshot.
         """
-        if not math.isclose(dt_s, self.dt_s, rel_tol=1e-9):
+        if dt_s != self.dt_s and not math.isclose(dt_s, self.dt_s, rel_tol=1e-9):
             raise ValueError(f"session: dt_s={dt_s} but the physics step is fixed at {self.dt_s}")
         clock = time.perf_counter_ns
         stage = self.stage_ns

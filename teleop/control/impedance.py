@@ -8,7 +8,8 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from haptics.dynamics import SlaveDynamics, spd_solve
+from haptics.dynamics import SlaveDynamics
+from haptics.jit import kernel, matvec, spd_solve_upper
 from scene.robots import RobotModel
 from teleop.config import ControllerConfig
 
@@ -91,22 +92,79 @@ def cartesian_impedance(
     Returns:
         The commanded torques and what they ask of the robot.
     """
-    J, q, qd = dyn.J, dyn.q, dyn.qd
     e = np.empty(6)
     e[:3] = target_world_m - dyn.p_world_tool
     e[3:] = pin.log3(R_world_target @ dyn.R_world_tool.T)
-    D_q = (J.T * gains.damping) @ J
-    tau_k = J.T @ (gains.stiffness * e)
-    if robot.redundant:
-        tau_null = gains.null_stiffness * (robot.home_q_rad - q) - gains.null_damping * qd
-        tau_k += tau_null - J.T @ (dyn.JbarT @ tau_null)
-    qdd = spd_solve(dyn.M_upper + dt_s * D_q, tau_k - D_q @ qd)
-    # M qdd = tau_k - D_q (qd + dt qdd): the commanded torque needs no product with M.
-    tau_task = tau_k - D_q @ (qd + dt_s * qdd) + (dyn.nle - dyn.gravity)
-    tau = tau_task + dyn.gravity
-    limit = robot.tau_max_nm
-    over = np.abs(tau) > limit
-    saturated = int(np.count_nonzero(over)) if over.any() else 0
-    if saturated:
-        tau = np.clip(tau, -limit, limit)
+    tau, qdd, tau_task, saturated = _impedance_law(
+        dyn.J,
+        dyn.JbarT,
+        dyn.M_upper,
+        dyn.nle,
+        dyn.gravity,
+        dyn.q,
+        dyn.qd,
+        e,
+        gains.stiffness,
+        gains.damping,
+        gains.null_stiffness if robot.redundant else 0.0,
+        gains.null_damping if robot.redundant else 0.0,
+        robot.home_q_rad,
+        robot.tau_max_nm,
+        dt_s,
+    )
     return ControlOutput(tau, qdd, tau_task, saturated)
+
+
+@kernel
+def _impedance_law(
+    J: npt.NDArray[np.float64],
+    JbarT: npt.NDArray[np.float64],
+    M_upper: npt.NDArray[np.float64],
+    nle: npt.NDArray[np.float64],
+    gravity: npt.NDArray[np.float64],
+    q: npt.NDArray[np.float64],
+    qd: npt.NDArray[np.float64],
+    e: npt.NDArray[np.float64],
+    stiffness: npt.NDArray[np.float64],
+    damping: npt.NDArray[np.float64],
+    null_stiffness: float,
+    null_damping: float,
+    q_home: npt.NDArray[np.float64],
+    tau_max: npt.NDArray[np.float64],
+    dt_s: float,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64], int]:
+    """The law of `cartesian_impedance` after the pose error `e`: (tau, qdd, tau_task, saturated).
+
+    Null-space gains of zero (a non-redundant arm) leave the null-space term out.
+    """
+    n = q.shape[0]
+    # D_q = J^T D_C J and tau_K = J^T K_C e
+    D_q = np.zeros((n, n))
+    tau_k = np.zeros(n)
+    for r in range(6):
+        d, ke = damping[r], stiffness[r] * e[r]
+        for i in range(n):
+            tau_k[i] += J[r, i] * ke
+            dji = d * J[r, i]
+            for j in range(n):
+                D_q[i, j] += dji * J[r, j]
+    if null_stiffness != 0.0 or null_damping != 0.0:
+        # N^T tau_null = tau_null - J^T (Jbar^T tau_null)
+        tau_null = null_stiffness * (q_home - q) - null_damping * qd
+        y = matvec(JbarT, tau_null)
+        tau_k += tau_null - matvec(np.ascontiguousarray(J.T), y)
+    # (M + dt D_q) qdd = tau_K - D_q qd: the upper triangle is all the solve reads.
+    rhs = tau_k - matvec(D_q, qd)
+    qdd = spd_solve_upper(M_upper + dt_s * D_q, rhs.reshape(n, 1)).reshape(n)
+    # M qdd = tau_k - D_q (qd + dt qdd): the commanded torque needs no product with M.
+    tau_task = tau_k - matvec(D_q, qd + dt_s * qdd) + (nle - gravity)
+    tau = tau_task + gravity
+    saturated = 0
+    for i in range(n):
+        if tau[i] > tau_max[i]:
+            tau[i] = tau_max[i]
+            saturated += 1
+        elif tau[i] < -tau_max[i]:
+            tau[i] = -tau_max[i]
+            saturated += 1
+    return tau, qdd, tau_task, saturated
