@@ -8,29 +8,42 @@ import math
 import multiprocessing as mp
 import os
 import signal
+import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import fields, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from teleop.config import Config
+from teleop.config_io import apply_overrides
+from teleop.control.force_laws import MpcSolver
 from teleop.engine import (
     Engine,
     EngineConfig,
     EngineError,
     EngineSnapshot,
     Record,
+    Reset,
     SendEvent,
     Set,
     SwitchRobot,
     Target,
 )
-from teleop.engine.commands import Fault, Ready, Rebuilt, Rejected
+from teleop.engine.commands import Fault, Ready, Rebuilt, Recorded, Rejected
 from teleop.engine.loop import EngineLoop
-from teleop.engine.schema import COLUMNS, LAYOUT, SEQ_INDEX, SNAPSHOT_SIZE, pack, unpack
+from teleop.engine.mpc_worker import AsyncMpc
+from teleop.engine.schema import (
+    COLUMNS,
+    DEFAULT_ROW,
+    LAYOUT,
+    SEQ_INDEX,
+    SNAPSHOT_SIZE,
+    pack,
+    unpack,
+)
 from teleop.engine.seqlock import SeqlockReader, SeqlockWriter
 from teleop.events import SetMaterial
 from teleop.runtime import ManualClock
@@ -258,6 +271,160 @@ def test_a_robot_switch_rebuilds_the_session(loop: _Loop) -> None:
     loop.run(1)
     snap = loop.snap()
     assert snap.robot == "tx60l" and snap.nq == 6 and snap.joints_rad.size == 6
+
+
+# -- 000's MPC off the tick; the snapshot written straight into the shared array ----------------
+
+MPC_SETTINGS = {
+    "teleop.controller.mode": "hybrid_force",
+    "haptics.sensorless.enabled": True,
+    "teleop.controller.hybrid.force_law": "mpc",
+    # A faster approach to the block: the MPC solves from the first contact, ~300 ticks in.
+    "teleop.controller.hybrid.max_amendment_speed_m_s": 0.1,
+}
+MPC_CONFIG = apply_overrides(Config(), MPC_SETTINGS, "test")
+HANG_S = 60.0  # a bound against a hang, never a timing check
+
+
+def _press(loop: _Loop) -> Target:
+    """A target 3 cm below the tool's home: the hybrid controller presses the block."""
+    return Target(tuple(loop.loop.anchor_world_m + np.array([0.0, 0.0, -0.03])))
+
+
+def _mpc_threads() -> list[threading.Thread]:
+    return [t for t in threading.enumerate() if t.name == "telehaptics-mpc"]
+
+
+@dataclass
+class _MpcRun:
+    """What a pressing run with the MPC saw, tick by tick."""
+
+    loop: _Loop
+    compared: int = 0  # ticks whose shared array was checked against the dataclass path
+    mismatches: list[tuple[int, list[str]]] = field(default_factory=list)
+    covered: set[str] = field(default_factory=set)  # fields off their default in some tick
+
+
+@pytest.fixture(scope="module")
+def mpc_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[_MpcRun]:
+    """600 ticks of 000's MPC on the EKF, pressing the block, on a manual clock; each tick's
+    shared array is held to `pack` of the typed snapshot (`EngineLoop._engine_snapshot`)."""
+    loop = _Loop(MPC_CONFIG, tmp_path_factory.mktemp("mpc"))
+    engine_loop = loop.loop
+    write = engine_loop._write_snapshot
+    run = _MpcRun(loop)
+
+    def checked(s: object) -> None:
+        worker = engine_loop.mpc_worker
+        solves = -1 if worker is None else worker.solves
+        expected = np.zeros(SNAPSHOT_SIZE)
+        pack(engine_loop._engine_snapshot(s), expected)  # type: ignore[arg-type]
+        write(s)  # type: ignore[arg-type]
+        if worker is not None and worker.solves != solves:
+            return  # a plan landed between the two writes: its age differs, as it should
+        run.compared += 1
+        got = loop.buf
+        same = (got == expected) | (np.isnan(got) & np.isnan(expected))
+        differ = (got != DEFAULT_ROW) & ~(np.isnan(got) & np.isnan(DEFAULT_ROW))
+        for c in COLUMNS:
+            where = slice(c.offset, c.offset + c.slot.size)
+            if differ[where].any():
+                run.covered.add(c.name)
+        if not same[1:].all():
+            names = [c.name for c in COLUMNS if not same[c.offset : c.offset + c.slot.size].all()]
+            run.mismatches.append((int(got[LAYOUT["step"][0]]), names))
+
+    engine_loop._write_snapshot = checked  # type: ignore[method-assign]
+    loop.run(600, _every(50, _press(loop)))
+    yield run
+    loop.loop.close()
+
+
+def test_the_direct_writer_fills_the_shared_array_as_pack_does(mpc_run: _MpcRun) -> None:
+    """The tick writes its snapshot straight into the shared array; for every tick of a
+    pressing run it is the array `pack` makes of the typed snapshot, bit for bit."""
+    assert mpc_run.compared >= 500
+    assert not mpc_run.mismatches, mpc_run.mismatches[:5]
+    # The run reached what a tick writes: contact, friction, the estimates, the MPC, the stats.
+    for name in (
+        "step",
+        "q_rad",
+        "handle_world_m",
+        "master_target_world_m",
+        "contact_point_world_m",
+        "contact_force_world_n",
+        "normal_force_n",
+        "friction_n",
+        "model",
+        "in_contact",
+        "estimated_force_world_n",
+        "predicted_normal",
+        "stiffness_n_per_m",
+        "mpc_plan_age_ms",
+        "mpc_solves",
+        "rate_hz",
+        "targets_received",
+        "controller_mode",
+    ):
+        assert name in mpc_run.covered, name
+
+
+def test_the_engine_solves_the_mpc_off_the_tick_and_publishes_the_plans_age(
+    mpc_run: _MpcRun,
+) -> None:
+    loop = mpc_run.loop
+    worker = loop.loop.mpc_worker
+    assert isinstance(worker, AsyncMpc) and worker.alive
+    estimator = loop.loop.session.contact_estimator
+    assert estimator is not None and estimator.mpc is worker  # the session's solver, swapped
+    assert worker.posed > 0 and worker.wait_for_solves(1, HANG_S)
+    loop.run(1)
+    snap = loop.snap()
+    assert 1 <= snap.mpc_solves <= worker.solves
+    # The age is on the engine's (manual) clock: since the problem was posed, within the run.
+    assert 0.0 <= snap.mpc_plan_age_ms <= 1e-6 * loop.clock.now_ns()
+    assert snap.stiffness_n_per_m > 0
+
+
+def test_a_rebuild_stops_the_old_mpc_worker_and_close_leaves_no_thread(tmp_path: Path) -> None:
+    others = set(_mpc_threads())  # other loops' workers (the module's fixture)
+    loop = _Loop(MPC_CONFIG, tmp_path)
+    try:
+        first = loop.loop.mpc_worker
+        assert isinstance(first, AsyncMpc) and first.alive
+        loop.run(1, lambda k: Reset())
+        second = loop.loop.mpc_worker
+        assert isinstance(second, AsyncMpc) and second is not first
+        assert not first.alive and second.alive
+    finally:
+        loop.loop.close()
+    assert loop.loop.mpc_worker is None and not second.alive
+    assert set(_mpc_threads()) <= others
+
+
+def test_a_recording_keeps_the_mpc_in_the_tick_and_replays_bit_for_bit(tmp_path: Path) -> None:
+    """A recorded session solves synchronously, as the headless replay does: the replay gives
+    the engine's run back exactly. Once recording stops, the MPC goes off the tick."""
+    from teleop.record.scripted import replay_file
+
+    loop = _Loop(MPC_CONFIG, tmp_path)
+    try:
+        path = tmp_path / "mpc.mcap"
+        loop.run(1, lambda k: Record(str(path)))
+        estimator = loop.loop.session.contact_estimator
+        assert estimator is not None and type(estimator.mpc) is MpcSolver
+        assert loop.loop.mpc_worker is None
+        loop.run(500, _every(50, _press(loop)))
+        assert len(estimator.mpc.solve_us) > 20  # the MPC ran, in the tick
+        loop.run(1, lambda k: Record(None))
+        assert any(isinstance(r, Recorded) for r in loop.replies)
+        assert isinstance(loop.loop.mpc_worker, AsyncMpc)
+        assert estimator.mpc is loop.loop.mpc_worker
+    finally:
+        loop.loop.close()
+    result = replay_file(path)
+    assert result["ok"], result["deviation"]
+    assert all(d["max"] == 0.0 for d in result["deviation"].values())
 
 
 # -- the engine process --------------------------------------------------------------------------

@@ -356,6 +356,8 @@ class TeleopApp:
             k = snap.stiffness_n_per_m
             if np.isfinite(k):
                 line += f"; stiffness {k:.0f} +- {snap.stiffness_std_n_per_m:.0f} N/m (EKF)"
+            if np.isfinite(snap.mpc_plan_age_ms):  # 000's MPC off the tick: its latest plan
+                line += f"; MPC plan {snap.mpc_plan_age_ms:.1f} ms old ({snap.mpc_solves} solves)"
             lines.append(line)
         if snap.recognition:
             lines.append(self._recognition_status(snap))

@@ -10,27 +10,66 @@ from pathlib import Path
 from typing import Any
 
 from scene.config import RobotConfig
+from teleop.bench.loop import SESSION_PRESETS
 from teleop.config import Config, WebConfig
+from teleop.config_io import apply_overrides
 from teleop.engine import EngineConfig
 from web.app import TeleopApp
 from web.browser import free_port, grab_y_arrow, launch, open_page
 
+MPC_START_TIMEOUT_S = 120.0  # the hybrid controller's approach to the block, on a loaded host
 
-def run_ui_bench(robot: str = "panda", seconds: float = 10.0, fifo: bool = True) -> dict[str, Any]:
+
+def _wait_for_mpc(app: TeleopApp, timeout_s: float) -> None:
+    """Waits until the engine's MPC solves: from the first contact on (the EKF's stiffness is
+    known), the hybrid controller calls it every period; before, it approaches the block."""
+    deadline = time.monotonic() + timeout_s
+    while not math.isfinite(app.engine.snapshot().stiffness_n_per_m):
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"bench --ui: the MPC never solved within {timeout_s:.0f} s")
+        if app.engine.poll_error() is not None:
+            raise RuntimeError(f"bench --ui: the engine failed: {app.engine.error}")
+        time.sleep(0.1)
+
+
+def run_ui_bench(
+    robot: str = "panda",
+    seconds: float = 10.0,
+    fifo: bool = True,
+    session: str = "default",
+    mpc_worker: bool = True,
+) -> dict[str, Any]:
     """Drags the target with real mouse events at 20 Hz for `seconds` and measures.
+
+    Args:
+        robot: the slave.
+        seconds: the drag's length (the engine's statistics cover it).
+        fifo: ask for SCHED_FIFO in the engine.
+        session: a key of `teleop.bench.loop.SESSION_PRESETS`; "full" runs 000's MPC, and the
+            drag (and the window) starts once the MPC solves, after the approach to the block.
+        mpc_worker: solve the MPC off the tick (`EngineConfig.mpc_worker`; False: in the tick,
+            the baseline).
 
     Returns:
         {"engine": {"rate_hz", "period_error_us": {"p50", "p99", "max"}, "late_share",
-         "dropped_ticks", "scheduler"}, "graphics_hz", "drag_latency_ms": {"p50", "p99"},
-         "seconds", "robot"}.
+         "dropped_ticks", "scheduler"}, "mpc": {"worker", "solves", "plan_age_ms": {"p50",
+         "max"}} (session "full"), "graphics_hz", "drag_latency_ms": {"p50", "p99"},
+         "seconds", "robot", "session"}.
     """
     from playwright.sync_api import sync_playwright
 
     if not seconds > 0:
         raise ValueError(f"bench --ui: --seconds must be > 0, got {seconds}")
+    if session not in SESSION_PRESETS:
+        names = ", ".join(SESSION_PRESETS)
+        raise ValueError(f"bench --ui: session {session!r}; use one of {names}")
     config = replace(Config(robot=RobotConfig(name=robot)), web=WebConfig("127.0.0.1", free_port()))
+    config = apply_overrides(config, dict(SESSION_PRESETS[session]), "bench --ui --session")
+    mpc = config.teleop.controller.hybrid.force_law == "mpc" and config.haptics.sensorless.enabled
     window = max(2000, round(seconds * 1000))
-    app = TeleopApp(config, EngineConfig(stats_window=window, realtime_priority=fifo))
+    engine = EngineConfig(stats_window=window, realtime_priority=fifo, mpc_worker=mpc_worker)
+    app = TeleopApp(config, engine)
+    ages: list[float] = []
     try:
         with sync_playwright() as pw, tempfile.TemporaryDirectory() as profile:
             # A small viewport: SwiftShader renders on the CPU, and the page only handles pointer
@@ -38,6 +77,8 @@ def run_ui_bench(robot: str = "panda", seconds: float = 10.0, fifo: bool = True)
             context = launch(pw, Path(profile), width=1000, height=560)
             page = open_page(context, app)
             x0, y0 = grab_y_arrow(page, app)
+            if mpc:
+                _wait_for_mpc(app, MPC_START_TIMEOUT_S)
             # Count the page's animation frames: the browser handles pointer events between
             # frames, so its frame rate bounds how many drag updates can reach the server.
             page.evaluate(
@@ -55,6 +96,7 @@ def run_ui_bench(robot: str = "panda", seconds: float = 10.0, fifo: bool = True)
                 dx = 60.0 * math.sin(2 * math.pi * 0.25 * (time.monotonic() - start))
                 page.mouse.move(x0 + dx, y0)
                 graphics.append(app.graphics_hz)
+                ages.append(app.engine.snapshot().mpc_plan_age_ms)
                 time.sleep(max(0.0, start + k / 20.0 - time.monotonic()))
             snap = app.engine.snapshot()
             browser_fps = page.evaluate("() => window.__frames") / (time.monotonic() - start)
@@ -63,8 +105,9 @@ def run_ui_bench(robot: str = "panda", seconds: float = 10.0, fifo: bool = True)
     finally:
         app.stop()
 
-    return {
+    result: dict[str, Any] = {
         "robot": robot,
+        "session": session,
         "seconds": seconds,
         "engine": {
             "rate_hz": round(snap.rate_hz, 1),
@@ -86,6 +129,18 @@ def run_ui_bench(robot: str = "panda", seconds: float = 10.0, fifo: bool = True)
             "samples": snap.drag_samples,
         },
     }
+    if mpc:
+        finite = [a for a in ages if math.isfinite(a)]
+        result["mpc"] = {
+            "worker": mpc_worker,
+            "solves": snap.mpc_solves,
+            # sampled at 20 Hz: how old the plan the tick applies is (nan in the tick)
+            "plan_age_ms": {
+                "p50": round(sorted(finite)[len(finite) // 2], 2) if finite else math.nan,
+                "max": round(max(finite), 2) if finite else math.nan,
+            },
+        }
+    return result
 
 
 def ui_table(r: dict[str, Any]) -> str:
@@ -101,4 +156,11 @@ def ui_table(r: dict[str, Any]) -> str:
         f"p50 {lat['p50']:.1f} ms, p99 {lat['p99']:.1f} ms ({lat['samples']} of "
         f"{r['drag_events']} drag events; the page rendered {r['browser_fps']:.1f} frames/s)",
     ]
+    if "mpc" in r:
+        m = r["mpc"]
+        where = "off the tick (worker thread)" if m["worker"] else "in the tick"
+        lines.append(
+            f"  MPC {where}: {m['solves']} solves; plan age p50 {m['plan_age_ms']['p50']:.1f} ms, "
+            f"max {m['plan_age_ms']['max']:.1f} ms"
+        )
     return "\n".join(lines)

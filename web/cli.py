@@ -554,7 +554,7 @@ def _bench(args: argparse.Namespace) -> tuple[Result, Table]:
     if args.ui:
         from web.bench_ui import run_ui_bench, ui_table
 
-        return run_ui_bench(args.robot, args.seconds, fifo=True), ui_table
+        return run_ui_bench(args.robot, args.seconds, fifo=True, session=args.session), ui_table
     if args.scan:
         from teleop.bench.scan import run_scan_bench, scan_table
 

@@ -12,11 +12,18 @@ detector all read it, so tests run the loop in-process on a `ManualClock`, tick 
 A watchdog holds the slave (and fades the feedback) when no operator target has arrived for
 `watchdog_s`; the next target resumes it like a clutch release. The loop counts the ticks it
 drops and keeps rolling period statistics, published with every snapshot.
+
+With the "mpc" force law the loop swaps the session's synchronous MPC solver for a worker
+thread (`teleop.engine.mpc_worker`): the tick applies the latest finished plan and publishes
+its age. Each tick writes its snapshot straight into the shared array (`_write_snapshot`); the
+typed `EngineSnapshot` is what the UI reads back.
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
+import sys
 import time
 import traceback
 from collections import deque
@@ -24,7 +31,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from multiprocessing import shared_memory
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -32,6 +39,7 @@ import numpy.typing as npt
 from scene.robots import robot_spec
 from teleop.config import Config
 from teleop.config_io import apply_overrides, config_from_dict, config_to_dict
+from teleop.control.force_laws import MpcSolver
 from teleop.engine.commands import (
     Failed,
     Fault,
@@ -53,10 +61,15 @@ from teleop.engine.commands import (
     Target,
     command_name,
 )
+from teleop.engine.mpc_worker import SWITCH_INTERVAL_S, AsyncMpc
 from teleop.engine.scan_worker import load_reconstruction, save_reconstruction, scan_request
 from teleop.engine.schema import (
+    CHOICE_INDEX,
+    DEFAULT_ROW,
     LAYOUT,
     MAX_JOINTS,
+    OFFSET,
+    SLICE,
     SNAPSHOT_SIZE,
     SURFACE_MATERIALS,
     EngineSnapshot,
@@ -88,12 +101,15 @@ class EngineConfig:
         realtime_priority: ask for SCHED_FIFO (falls back, noting it, when refused).
         scan_worker: start the scan worker process (the Scan button, rescans when the scene
             changes, the point cloud in the page).
+        mpc_worker: with the "mpc" force law, solve 000's MPC in a worker thread instead of
+            in the tick (False: in the tick, as headless runs do; while recording it always is).
     """
 
     watchdog_s: float = 0.2
     stats_window: int = 2000
     realtime_priority: bool = True
     scan_worker: bool = True
+    mpc_worker: bool = True
 
 
 class _RollingStats:
@@ -162,6 +178,9 @@ def engine_main(
         engine = EngineConfig(**engine_data)
         config = config_from_dict(config_data)
         scheduler = request_realtime_priority() if engine.realtime_priority else "other"
+        # The tick waits for the GIL after its sleep; an MPC worker building its QP then holds
+        # it, by default for up to 5 ms (see teleop.engine.mpc_worker).
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         EngineLoop(conn, SeqlockWriter(buf), config, engine, scan_folder, scan_conn).run(scheduler)
     except Exception:  # report every failure to the UI instead of dying silently
         with contextlib.suppress(OSError, BrokenPipeError):
@@ -212,6 +231,7 @@ class EngineLoop:
         self.scan_work_max_ms = 0.0  # the longest a tick spent on scans, by the thread's clock
         self.ticks_during_scan = 0
         self.recorder: Recorder | None = None
+        self.mpc_worker: AsyncMpc | None = None
         self.counters = {
             "watchdog_holds": 0,
             "rebuilds": 0,
@@ -250,7 +270,9 @@ class EngineLoop:
         # The first surface of a scan session is scanned here, before ticking; later rescans
         # go to the worker and are swapped in between ticks.
         self.session = Session(config, source=self.stream, rescan="manual")
+        self._install_mpc()
         self.anchor_world_m = self.session.mapping.anchor_world_m.copy()
+        self.anchor_list: list[float] = self.anchor_world_m.tolist()
         self.scale = config.teleop.mapping.scale
         self.delay_steps = round(config.teleop.master.stream_delay_s / config.scene.dt_s)
         self.pending.clear()
@@ -266,6 +288,30 @@ class EngineLoop:
             self._publish_scan(save_reconstruction(surface.reconstruction, path))
         elif self.scan_conn is not None:
             self.request_scan()  # for the page's cloud (the haptics use the simulation)
+        self._refresh_base_row()
+
+    def _install_mpc(self) -> None:
+        """With the "mpc" force law, swaps the session's synchronous MPC solver for a worker
+        that solves off the tick (`EngineConfig.mpc_worker`). Not while recording: the file
+        replays headless with the synchronous solver, bit for bit only if recorded with it."""
+        self._close_mpc()  # one worker, for this session
+        estimator = self.session.contact_estimator
+        if (
+            not self.engine.mpc_worker
+            or self.recorder is not None
+            or estimator is None
+            or self.config.teleop.controller.hybrid.force_law != "mpc"
+        ):
+            return
+        self.mpc_worker = AsyncMpc(estimator.mpc.config, self.clock.now_ns)
+        # The hybrid controller only calls `solve` (the same signature): duck-typed in its place.
+        estimator.mpc = cast(MpcSolver, self.mpc_worker)
+
+    def _close_mpc(self) -> None:
+        """Stops the MPC worker (before its session goes)."""
+        if self.mpc_worker is not None:
+            self.mpc_worker.close()
+            self.mpc_worker = None
 
     # -- the mapping's frames -------------------------------------------------------------------
 
@@ -416,6 +462,7 @@ class EngineLoop:
         if new is not None:
             self.conn.send(Recording(str(new.path)))
             return self.config  # a fresh session (step 0, home pose): it replays like a script
+        self._install_mpc()  # recorded with the MPC in the tick; off it from now on
         return None
 
     def refuse(self, name: str, err: Exception) -> None:
@@ -475,6 +522,7 @@ class EngineLoop:
 
     def _rebuild(self, config: Config, name: str) -> None:
         """A fresh session with `config` (the old one's config again when the build refuses)."""
+        self._close_mpc()
         self.session.close()
         previous = self.config
         try:
@@ -486,10 +534,11 @@ class EngineLoop:
         self.conn.send(Rebuilt(self.config.robot.name))
 
     def close(self) -> None:
-        """Closes the recorder and the session."""
+        """Closes the recorder, the MPC worker and the session."""
         if self.recorder is not None:
             self.recorder.close()
             self.recorder = None
+        self._close_mpc()
         self.session.close()
 
     def _tick(self, start: int, lateness: int) -> None:
@@ -529,7 +578,7 @@ class EngineLoop:
                 self.latencies.append(1e3 * (now_s - self.pending.popleft()[1]))
         if snapshot.step % STATS_EVERY == 0:
             self._refresh_statistics()
-        self.writer.write(self._engine_snapshot(snapshot))
+        self._write_snapshot(snapshot)
         if self.recorder is not None:
             self.recorder.write(snapshot)
         self.stats.add(start, lateness, self.clock.now_ns() - start)
@@ -552,13 +601,113 @@ class EngineLoop:
                 drag_samples=len(self.latencies),
             )
         self.published = values
+        self._refresh_base_row()
+
+    def _refresh_base_row(self) -> None:
+        """What every tick's snapshot starts from: the defaults, the session's own fields (robot,
+        mapping, modes) and the published statistics; `_write_snapshot` adds the tick's."""
+        o, config = OFFSET, self.config
+        row = DEFAULT_ROW.copy()
+        row[o["alive"]] = 1.0
+        row[o["robot"]] = CHOICE_INDEX["robot"][config.robot.name]
+        row[o["nq"]] = self.session.robot.nq
+        row[SLICE["anchor_world_m"]] = self.anchor_world_m
+        row[o["scale"]] = self.scale
+        row[o["surface_mode"]] = CHOICE_INDEX["surface_mode"][config.scene.contact_surface]
+        row[o["controller_mode"]] = CHOICE_INDEX["controller_mode"][config.teleop.controller.mode]
+        for name, value in self.published.items():  # the statistics, counters among them
+            row[o[name]] = value
+        row.flags.writeable = False
+        self.base_row = row
+
+    def _mpc_values(self) -> tuple[float, int]:
+        """The MPC worker's plan age (ms, nan without a worker) and its finished plans."""
+        worker = self.mpc_worker
+        return (math.nan, 0) if worker is None else (worker.plan_age_ms(), worker.solves)
+
+    def _world_into(self, buf: npt.NDArray[np.float64], at: int, master_m: Any) -> None:
+        """`world_of_master(master_m)` written into buf[at : at + 3], in floats (the same
+        operations; a numpy expression on three numbers costs ~1.5 us a vector here)."""
+        scale = self.scale
+        for i, (a, m) in enumerate(zip(self.anchor_list, master_m.tolist(), strict=True)):
+            buf[at + i] = a + scale * m
+
+    def _write_snapshot(self, s: StepSnapshot) -> None:
+        """Publishes what the page sees of a tick, written straight into the shared array.
+
+        The same values as `pack(self._engine_snapshot(s))`, without building the dataclass
+        first (two passes over ~70 fields, 36 us of the 1 kHz tick): the array starts from the
+        base row (defaults, the session's fields, the statistics of the last refresh), then
+        each of the tick's fields goes to its place in the schema's layout (`OFFSET`, `SLICE`).
+        """
+        o, sl = OFFSET, SLICE
+        contact, render = s.contact, s.render
+        surface = self.session.surface
+        buf = self.writer.begin()
+        buf[1:] = self.base_row[1:]
+        buf[o["step"]] = s.step
+        buf[o["t_s"]] = s.t_s
+        q0 = o["q_rad"]
+        buf[q0 : q0 + s.q_rad.size] = s.q_rad  # the rest stays 0
+        buf[sl["tool_world_m"]] = s.tool_world_m
+        buf[sl["slave_target_world_m"]] = s.slave_target_world_m
+        self._world_into(buf, o["handle_world_m"], s.handle_m)
+        self._world_into(buf, o["master_target_world_m"], s.master_target_m)
+        buf[sl["contact_point_world_m"]] = contact.point_world_m
+        # ContactRecord.force_world_n (normal plus friction), in floats: the same operations
+        # without its two temporary arrays.
+        f_n, k = contact.normal_force_n, o["contact_force_world_n"]
+        for i, (n_i, t_i) in enumerate(
+            zip(contact.normal_world.tolist(), contact.friction_force_world_n.tolist(), strict=True)
+        ):
+            buf[k + i] = f_n * n_i + t_i
+        buf[sl["feedback_force_n"]] = s.feedback_force_n
+        buf[o["normal_force_n"]] = render.normal_force_n
+        friction = render.friction_force_n
+        buf[o["friction_n"]] = math.sqrt(friction.dot(friction))  # np.linalg.norm's own sum
+        buf[o["ramp"]] = render.ramp
+        buf[o["penetration_m"]] = contact.penetration_m
+        buf[o["in_contact"]] = contact.in_contact
+        buf[o["held"]] = s.held
+        buf[o["clutched"]] = s.clutched
+        buf[o["model"]] = CHOICE_INDEX["model"][render.model]
+        buf[o["recording"]] = self.recorder is not None
+        buf[o["surface_version"]] = 0 if surface is None else surface.version
+        buf[o["scan_version"]] = self.scan_version
+        buf[o["scan_in_flight"]] = self.scan_in_flight is not None
+        buf[o["scan_errors"]] = self.scan_errors
+        buf[o["swap_ms"]] = self.swap_ms
+        buf[o["scan_work_max_ms"]] = self.scan_work_max_ms
+        buf[o["ticks_during_scan"]] = self.ticks_during_scan
+        buf[sl["estimated_force_world_n"]] = s.estimated_force_world_n
+        buf[sl["predicted_normal"]] = s.predicted_normal
+        buf[o["stiffness_n_per_m"]] = s.stiffness_n_per_m
+        buf[o["stiffness_std_n_per_m"]] = s.stiffness_std_n_per_m
+        guess = s.surface_guess
+        if guess is not None:
+            buf[o["recognition"]] = 1.0
+            material = guess.material if guess.material in SURFACE_MATERIALS else ""
+            buf[o["surface_material"]] = CHOICE_INDEX["surface_material"][material]
+            buf[o["surface_probability"]] = guess.probability
+            buf[o["surface_latency_ms"]] = guess.latency_ms
+            buf[o["surface_predictions"]] = int(guess.predictions)
+        buf[o["faults"]] = s.faults
+        buf[o["faulted"]] = s.faulted
+        buf[o["resume_distance_m"]] = s.resume_distance_m
+        self._world_into(buf, o["fault_pose_world_m"], s.fault_master_m)
+        buf[o["last_stall_ms"]] = self.last_stall_ms
+        buf[sl["limit_hits"]] = s.limit_hits
+        buf[o["mpc_plan_age_ms"]], buf[o["mpc_solves"]] = self._mpc_values()
+        self.writer.commit()
 
     def _engine_snapshot(self, s: StepSnapshot) -> EngineSnapshot:
-        """What the page sees of a tick: world-frame positions, the loop's counters."""
+        """What the page sees of a tick, as the typed snapshot: the reference the direct writer
+        (`_write_snapshot`) is tested against; the tick itself never builds it."""
         q = np.zeros(MAX_JOINTS)
         q[: s.q_rad.size] = s.q_rad
         surface = self.session.surface
         config = self.config
+        mpc_plan_age_ms, mpc_solves = self._mpc_values()
         return new_snapshot(
             alive=True,
             step=s.step,
@@ -603,6 +752,8 @@ class EngineLoop:
             fault_pose_world_m=self.world_of_master(s.fault_master_m),
             last_stall_ms=self.last_stall_ms,
             limit_hits=s.limit_hits,
+            mpc_plan_age_ms=mpc_plan_age_ms,
+            mpc_solves=mpc_solves,
             **_guess_values(s),
             **self.published,
         )

@@ -6,6 +6,11 @@ From that one definition come the layout of the shared float64 array (`LAYOUT`,
 `SNAPSHOT_SIZE`), the writer (`pack`) and the typed reader (`unpack`): a field added to the
 dataclass is in all three. Positions are in the world frame (the page only draws them).
 
+The engine's tick does not build the dataclass: it writes the shared array straight from the
+session's `StepSnapshot` (`teleop.engine.loop`), through the places derived here (`OFFSET`,
+`SLICE`, `CHOICE_INDEX`, `DEFAULT_ROW`); a test holds that path to `pack` of the dataclass.
+The typed `EngineSnapshot` is the reader's view.
+
 Index 0 of the shared array is the seqlock's sequence number (see `teleop.engine.seqlock`).
 """
 
@@ -185,6 +190,11 @@ class EngineSnapshot:
     )
     last_stall_ms: float = _number()
     limit_hits: tuple[int, ...] = _counts(len(LIMIT_NAMES))
+    # 000's MPC off the tick (teleop.engine.mpc_worker): how old the latest finished plan is
+    # (since its problem was posed, on the engine's clock; nan without an MPC worker), and the
+    # plans finished.
+    mpc_plan_age_ms: float = _number(math.nan)
+    mpc_solves: int = _count()
 
     @property
     def joints_rad(self) -> npt.NDArray[np.float64]:
@@ -214,6 +224,11 @@ def _columns() -> tuple[tuple[_Column, ...], int]:
 
 COLUMNS, SNAPSHOT_SIZE = _columns()
 LAYOUT: dict[str, tuple[int, int]] = {c.name: (c.offset, c.slot.size) for c in COLUMNS}
+# The direct writer's places: a field's index (one-entry fields), its slice (vectors, counts),
+# a choice field's name -> stored index.
+OFFSET: dict[str, int] = {c.name: c.offset for c in COLUMNS}
+SLICE: dict[str, slice] = {c.name: slice(c.offset, c.offset + c.slot.size) for c in COLUMNS}
+CHOICE_INDEX: dict[str, dict[str, int]] = {c.name: c.index for c in COLUMNS if c.index}
 
 
 def _defaults() -> dict[str, Any]:
@@ -291,3 +306,15 @@ def unpack(array: npt.NDArray[np.float64]) -> EngineSnapshot:
         else:
             values[c.name] = np.array(array[o : o + c.slot.size], dtype=np.float64)
     return new_snapshot(**values)
+
+
+def _default_row() -> npt.NDArray[np.float64]:
+    """Every field's default, packed (the sequence number 0): the direct writer starts each
+    tick from it, so a field it does not set this tick holds its default, as in `pack`."""
+    row = np.zeros(SNAPSHOT_SIZE)
+    pack(EngineSnapshot(), row)
+    row.flags.writeable = False
+    return row
+
+
+DEFAULT_ROW = _default_row()

@@ -35,12 +35,20 @@ class SeqlockWriter:
 
     def write(self, snapshot: EngineSnapshot) -> None:
         """Publishes `snapshot` (readers never see half of it)."""
-        buf = self.buf
+        pack(snapshot, self.begin())
+        self.commit()
+
+    def begin(self) -> npt.NDArray[np.float64]:
+        """Starts a write in place (the sequence number goes odd) and returns the shared array
+        to fill; `commit` publishes it. The engine's tick fills it field by field."""
         self.seq += 1.0
-        buf[SEQ_INDEX] = self.seq  # odd: a write is in progress
-        pack(snapshot, buf)
+        self.buf[SEQ_INDEX] = self.seq  # odd: a write is in progress
+        return self.buf
+
+    def commit(self) -> None:
+        """Ends the write `begin` started (the sequence number even again)."""
         self.seq += 1.0
-        buf[SEQ_INDEX] = self.seq
+        self.buf[SEQ_INDEX] = self.seq
 
 
 class SeqlockReader:
