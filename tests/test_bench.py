@@ -185,3 +185,15 @@ def test_a_4_khz_bench_still_presses_the_block() -> None:
     assert result["session"]["overrides"]["scene.dt_s"] == 1.0 / 4000.0
     _pressed(result["free_run"])
     _pressed(result["reference"])
+
+
+def test_rate_is_refused_outside_the_loop_bench() -> None:
+    proc = subprocess.run(
+        [str(TELEHAPTICS), "bench", "--filters", "--rate", "4000", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert proc.returncode == 2
+    assert "--rate applies to the loop bench only" in json.loads(proc.stdout)["error"]

@@ -549,8 +549,12 @@ def _dataset(args: argparse.Namespace) -> tuple[Result, Table]:
 def _bench(args: argparse.Namespace) -> tuple[Result, Table]:
     """`telehaptics bench` and its --ui, --scan and --filters variants."""
     robot_spec(args.robot)  # fail fast with the list of robots
-    if (args.ui or args.scan or args.filters) and (args.session != "default" or args.rate != 1000):
-        raise ValueError("bench: --session and --rate apply to the loop bench only")
+    if (args.ui or args.scan or args.filters) and args.rate != 1000:
+        raise ValueError(
+            "bench: --rate applies to the loop bench only (not --ui, --scan, --filters)"
+        )
+    if (args.scan or args.filters) and args.session != "default":
+        raise ValueError("bench: --session applies to the loop bench and --ui only")
     if args.ui:
         from web.bench_ui import run_ui_bench, ui_table
 

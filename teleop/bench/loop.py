@@ -224,15 +224,16 @@ def _merged(runs: list[FreeRunStats]) -> FreeRunStats:
 
 class _Outputs:
     """What the free run's snapshots show: the contact, and the optional controllers' outputs
-    (evidence that a preset switched them on), and which ticks solved the MPC."""
+    (evidence that a preset switched them on), and which ticks solved the MPC. Each tick only
+    keeps references (the snapshot's arrays are frozen); the statistics are made at the end."""
 
     def __init__(self, session: Session) -> None:
         self.session = session
         self.normal_force_n: list[float] = []
-        self.estimated_force_n: list[float] = []
+        self.estimated_force_world_n: list[npt.NDArray[np.float64]] = []
+        self.predicted_normal: list[npt.NDArray[np.float64]] = []
         self.amendment_m: list[float] = []
         self.stiffness_n_per_m: list[float] = []
-        self.normal_set: list[bool] = []
         self.solved: list[bool] = []
         estimator = session.contact_estimator
         self._solve_us: list[float] | None = (
@@ -246,10 +247,10 @@ class _Outputs:
     def add(self, snap: StepSnapshot) -> None:
         """Records one tick's snapshot."""
         self.normal_force_n.append(snap.contact.normal_force_n)
-        self.estimated_force_n.append(float(np.linalg.norm(snap.estimated_force_world_n)))
+        self.estimated_force_world_n.append(snap.estimated_force_world_n)
+        self.predicted_normal.append(snap.predicted_normal)
         self.amendment_m.append(snap.amendment_m)
         self.stiffness_n_per_m.append(snap.stiffness_n_per_m)
-        self.normal_set.append(bool(np.any(snap.predicted_normal != 0.0)))
         solves = self._count()
         self.solved.append(solves > self._solves)
         self._solves = solves
@@ -259,13 +260,15 @@ class _Outputs:
         s = self.session
         stiffness = np.asarray(self.stiffness_n_per_m)
         finite = stiffness[np.isfinite(stiffness)]
+        estimated = np.linalg.norm(np.asarray(self.estimated_force_world_n), axis=1)
+        normal_set = np.any(np.asarray(self.predicted_normal) != 0.0, axis=1)
         out: dict[str, Any] = {
             "sensorless": s.drive is not None,
             "hybrid_force": s.config.teleop.controller.mode == "hybrid_force",
             "force_law": s.config.teleop.controller.hybrid.force_law,
             "ekf": s.contact_estimator is not None,
-            "estimated_force_n_median": round(float(np.median(self.estimated_force_n)), 3),
-            "predicted_normal_share": round(float(np.mean(self.normal_set)), 4),
+            "estimated_force_n_median": round(float(np.median(estimated)), 3),
+            "predicted_normal_share": round(float(np.mean(normal_set)), 4),
             "amendment_m_median": round(float(np.median(self.amendment_m)), 6),
             # null while the EKF has not started (no contact yet) or is off
             "stiffness_n_per_m_median": round(float(np.median(finite)), 1) if finite.size else None,
