@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
 from scipy import signal
 
 from haptics._checks import positive
+from haptics.jit import kernel
 
 
 def clamp_force_norm(
@@ -124,7 +125,8 @@ class LowPass:
     Attributes:
         sos: (n_sections, 6) [b0, b1, b2, 1, a1, a2] per section.
         cutoff_hz, order, dt_s: what it was designed for.
-        sections: the same coefficients as Python floats (b0, b1, b2, a1, a2), for the step.
+        sections: the same coefficients as Python floats (b0, b1, b2, a1, a2).
+        coefficients: (n_sections, 5) the same again as an array, for the compiled step.
     """
 
     sos: npt.NDArray[np.float64]
@@ -132,6 +134,7 @@ class LowPass:
     order: int
     dt_s: float
     sections: tuple[tuple[float, float, float, float, float], ...] = ()
+    coefficients: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 5)))
 
 
 def design_lowpass(cutoff_hz: float, dt_s: float, order: int = 2) -> LowPass:
@@ -148,18 +151,19 @@ def design_lowpass(cutoff_hz: float, dt_s: float, order: int = 2) -> LowPass:
     sections = tuple(
         (float(b0), float(b1), float(b2), float(a1), float(a2)) for b0, b1, b2, _, a1, a2 in sos
     )
-    return LowPass(sos=sos, cutoff_hz=cutoff_hz, order=order, dt_s=dt_s, sections=sections)
+    coefficients = np.ascontiguousarray(sos[:, [0, 1, 2, 4, 5]])
+    return LowPass(sos, cutoff_hz, order, dt_s, sections, coefficients)
 
 
-# The filter state: for each section its two delay registers, each a (3,) vector.
-LowPassState = tuple[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]], ...]
+# The filter state: (n_sections, 2, 3), each section's two delay registers for a (3,) vector.
+LowPassState = npt.NDArray[np.float64]
 
 
 def lowpass_init(lp: LowPass, x0: npt.NDArray[np.float64] | None = None) -> LowPassState:
     """Filter state at rest on `x0` (default zero)."""
     zi = signal.sosfilt_zi(lp.sos)  # (n_sections, 2) for a unit step
     x0 = np.zeros(3) if x0 is None else np.asarray(x0, dtype=float)
-    return tuple((zi[i, 0] * x0, zi[i, 1] * x0) for i in range(zi.shape[0]))
+    return np.ascontiguousarray(zi[:, :, None] * x0[None, None, :])
 
 
 def lowpass_step(
@@ -170,10 +174,21 @@ def lowpass_step(
     Returns:
         (new state, filtered (3,) vector).
     """
-    y = x
-    new: list[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]] = []
-    for (b0, b1, b2, a1, a2), (z0, z1) in zip(lp.sections, z, strict=True):
-        out = b0 * y + z0
-        new.append((b1 * y - a1 * out + z1, b2 * y - a2 * out))
-        y = out
-    return tuple(new), y
+    return _sos_step(lp.coefficients, z, np.ascontiguousarray(x, dtype=np.float64))
+
+
+@kernel
+def _sos_step(
+    c: npt.NDArray[np.float64], z: LowPassState, x: npt.NDArray[np.float64]
+) -> tuple[LowPassState, npt.NDArray[np.float64]]:
+    """The sections in turn: y = b0 x + z0; z0' = b1 x - a1 y + z1; z1' = b2 x - a2 y."""
+    new = np.empty_like(z)
+    y = x.copy()
+    for s in range(c.shape[0]):
+        b0, b1, b2, a1, a2 = c[s, 0], c[s, 1], c[s, 2], c[s, 3], c[s, 4]
+        for k in range(3):
+            out = b0 * y[k] + z[s, 0, k]
+            new[s, 0, k] = b1 * y[k] - a1 * out + z[s, 1, k]
+            new[s, 1, k] = b2 * y[k] - a2 * out
+            y[k] = out
+    return new, y

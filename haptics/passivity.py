@@ -49,9 +49,11 @@ def passivity_step(
     Returns:
         (new state, (3,) force to apply, alpha in N s/m).
     """
-    power_in = -float(force_n @ velocity_m_s)
+    fx, fy, fz = force_n.tolist()
+    vx, vy, vz = velocity_m_s.tolist()
+    power_in = -(fx * vx + fy * vy + fz * vz)
     energy = state.energy_j + power_in * dt_s
-    speed2 = float(velocity_m_s @ velocity_m_s)
+    speed2 = vx * vx + vy * vy + vz * vz
     if not control or energy >= 0.0 or speed2 < min_speed_m_s * min_speed_m_s:
         return PassivityState(energy, state.dissipated_j, state.active_ticks), force_n, 0.0
     alpha = -energy / (speed2 * dt_s)

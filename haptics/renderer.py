@@ -30,6 +30,7 @@ from haptics.feedback import (
     rate_limit,
 )
 from haptics.friction import coulomb_threshold_friction, hertz_corrected_friction
+from haptics.jit import kernel
 from haptics.passivity import PassivityState, passivity_step
 from haptics.rigid import (
     dynamics_based_force,
@@ -285,12 +286,32 @@ def _friction(
 
 def _finite_input(inp: RenderInput) -> bool:
     """One cheap check over every float the renderer reads (NaN and inf propagate into the sum)."""
-    v, tau, mv = inp.dyn.v_world_tool, inp.tau_task_nm, inp.master_velocity_m_s
     c = inp.contact
-    total = (
-        float(v @ v) + float(tau @ tau) + float(mv @ mv) + float(c.normal_world @ c.normal_world)
+    total = _sum_of_squares(
+        inp.dyn.v_world_tool, inp.tau_task_nm, inp.master_velocity_m_s, c.normal_world
     )
     return math.isfinite(total + c.penetration_m + c.normal_force_n + inp.t_s)
+
+
+@kernel
+def _sum_of_squares(
+    a: npt.NDArray[np.float64],
+    b: npt.NDArray[np.float64],
+    c: npt.NDArray[np.float64],
+    d: npt.NDArray[np.float64],
+) -> float:
+    """The sum of every element squared: finite iff all are finite (and not huge)."""
+    # One loop per argument: they may differ in type (a read-only array is another type).
+    total = 0.0
+    for i in range(a.shape[0]):
+        total += a[i] * a[i]
+    for i in range(b.shape[0]):
+        total += b[i] * b[i]
+    for i in range(c.shape[0]):
+        total += c[i] * c[i]
+    for i in range(d.shape[0]):
+        total += d[i] * d[i]
+    return total
 
 
 _ZERO3 = np.zeros(3)
