@@ -167,6 +167,7 @@ class Session:
         teleop = config.teleop
         # Everything that can refuse the configuration runs before the pybullet client exists.
         self._gains = ImpedanceGains.from_config(teleop.controller)
+        self._k_translation = self._gains.stiffness[:3].copy()  # the force cap's stiffness
         self._hybrid: HybridState | None = None
         # The stiffness EKF and the MPC's solver, for the "mpc" and "gape" force laws.
         self.contact_estimator: ContactEstimator | None = None
@@ -430,7 +431,7 @@ class Session:
                     target,
                     dyn.p_world_tool,
                     sensed.normal_world,
-                    self._gains.stiffness[:3],
+                    self._k_translation,
                     self._safety.max_contact_force_n,
                 )
                 hits[4] += capped

@@ -149,10 +149,15 @@ def cap_contact_depth(
     """
     n = np.asarray(normal_world, dtype=float)
     assert n.shape == (3,), n.shape
-    k_n = float(np.dot(np.asarray(stiffness_n_per_m, dtype=float) * n, n))
+    # On floats: three numpy calls on 3-vectors cost more than the whole test.
+    nx, ny, nz = n.tolist()
+    kx, ky, kz = np.asarray(stiffness_n_per_m, dtype=float).tolist()
+    k_n = kx * nx * nx + ky * ny * ny + kz * nz * nz
     if k_n <= 0.0:
         return target_world_m, False
-    depth = float(np.dot(np.asarray(tool_world_m) - target_world_m, n))
+    px, py, pz = np.asarray(tool_world_m, dtype=float).tolist()
+    tx, ty, tz = np.asarray(target_world_m, dtype=float).tolist()
+    depth = (px - tx) * nx + (py - ty) * ny + (pz - tz) * nz
     allowed = max_force_n / k_n
     if depth <= allowed:
         return target_world_m, False
