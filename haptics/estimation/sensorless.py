@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 
 import numpy as np
 import numpy.typing as npt
@@ -72,12 +73,12 @@ def joint_friction_nm(
         sign_eps_rad_s: 0 for eq 4's sgn(qd); > 0 replaces it with tanh(qd / eps), which the
             simulated truth needs (a discontinuous friction torque chatters at rest).
     """
-    a = np.abs(qd_rad_s)
+    minus_a = -np.abs(qd_rad_s)
     sign = np.tanh(qd_rad_s / sign_eps_rad_s) if sign_eps_rad_s > 0 else np.sign(qd_rad_s)
-    coulomb = p.alpha_c_nm + (p.alpha_cl + p.alpha_sl * np.exp(-a / p.beta_l_rad_s)) * np.abs(
+    coulomb = p.alpha_c_nm + (p.alpha_cl + p.alpha_sl * np.exp(minus_a / p.beta_l_rad_s)) * np.abs(
         tau_load_nm
     )
-    viscous = p.alpha_v_nm * (1.0 - np.exp(-a / p.beta_v_rad_s))
+    viscous = p.alpha_v_nm * (1.0 - np.exp(minus_a / p.beta_v_rad_s))
     return (coulomb + viscous) * sign
 
 
@@ -143,6 +144,22 @@ class ForceEstimate:
     wrench_world: npt.NDArray[np.float64]
 
 
+@lru_cache(maxsize=8)
+def _upper_mask(n: int) -> npt.NDArray[np.bool_]:
+    """(n, n) True on and above the diagonal (read-only: the cache shares it)."""
+    mask = np.triu(np.ones((n, n), dtype=bool))
+    mask.flags.writeable = False
+    return mask
+
+
+def symmetric_from_upper(upper: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """The full symmetric matrix whose upper triangle `upper` holds (pinocchio fills M, M^-1 so).
+
+    The same numbers as `np.triu(U) + np.triu(U, 1).T` in one call instead of seven (~20 us).
+    """
+    return np.where(_upper_mask(upper.shape[0]), upper, upper.T)
+
+
 def lowpass_alpha(cutoff_hz: float, dt_s: float) -> float:
     """The smoothing factor of a first-order low-pass y += alpha (x - y) at this cut-off."""
     rc = 1.0 / (2.0 * math.pi * cutoff_hz)
@@ -159,6 +176,7 @@ def estimate_external_force(
     dt_s: float,
     alpha: float,
     sign_eps_rad_s: float = 0.0,
+    qd_start_rad_s: npt.NDArray[np.float64] | None = None,
 ) -> tuple[EstimatorState, ForceEstimate]:
     """001 eq 1-4 and 8 for the tick that started at `dyn`.
 
@@ -174,14 +192,16 @@ def estimate_external_force(
         sign_eps_rad_s: the friction model's smoothed sgn (see `joint_friction_nm`): with a
             hard sgn a joint creeping at 1e-4 rad/s is charged its full Coulomb friction, which
             came out as a standing 12 N error at the Panda's tool.
+        qd_start_rad_s: (nq,) the measured velocity at the tick's start, where it is not
+            `dyn.qd` (a robot measures it with noise); it sets qdd and the friction's velocity.
 
     Returns:
         (new state, estimate).
     """
-    qdd = (qd_next_rad_s - dyn.qd) / dt_s
-    M = np.triu(dyn.M_upper) + np.triu(dyn.M_upper, 1).T
-    tau_d = M @ qdd + dyn.nle  # eq 3
-    tau_f = joint_friction_nm(dyn.qd, dyn.gravity, friction, sign_eps_rad_s)  # eq 4, identified
+    qd = dyn.qd if qd_start_rad_s is None else qd_start_rad_s
+    qdd = (qd_next_rad_s - qd) / dt_s
+    tau_d = symmetric_from_upper(dyn.M_upper) @ qdd + dyn.nle  # eq 3
+    tau_f = joint_friction_nm(qd, dyn.gravity, friction, sign_eps_rad_s)  # eq 4, identified
     tau_s = output_torque_nm(current_a, qdd, drive)  # eq 2
     raw = tau_d + tau_f - tau_s  # eq 1
     previous = state.tau_ext_filtered
@@ -289,18 +309,19 @@ class DriveSimulation:
         dyn = self._dyn
         assert dyn is not None, "link_torque runs first in a tick"
         c, dt = self.config, self.dt_s
+        n = qd_next_rad_s.shape[0]
         qdd_true = (qd_next_rad_s - dyn.qd) / dt
         current = motor_current_a(self._tau_s, qdd_true, self.drive)
-        current = current + c.current_noise_a * self.rng.standard_normal(current.shape)
-        qd_meas = qd_next_rad_s + c.velocity_noise_rad_s * self.rng.standard_normal(
-            qd_next_rad_s.shape
-        )
+        # One draw for both sensors: the generator fills it in order, the currents' noise
+        # first, so the numbers are those of two draws in that order.
+        noise = self.rng.standard_normal(2 * n)
+        current = current + c.current_noise_a * noise[:n]
+        qd_meas = qd_next_rad_s + c.velocity_noise_rad_s * noise[n:]
         # The tick's start velocity is last tick's measurement (the same noise), as on a robot.
         start = self.state.qd_prev if self.state.qd_prev.size else dyn.qd
-        measured = replace(dyn, qd=start)
         self.state, estimate = estimate_external_force(
             self.state,
-            measured,
+            dyn,
             current,
             qd_meas,
             self.id_drive,
@@ -308,5 +329,6 @@ class DriveSimulation:
             dt,
             self.alpha,
             c.sign_eps_rad_s,
+            qd_start_rad_s=start,
         )
         return estimate

@@ -19,11 +19,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from haptics.dynamics import spd_solve
+from haptics.estimation.sensorless import symmetric_from_upper
 from scene.robots import RobotModel
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -76,61 +79,54 @@ def _contact_force(
     return f, k, -delta * root, dfdk
 
 
-@dataclass(frozen=True)
-class _Terms:
-    """What one evaluation at (q, qd, k) gives: the step and its derivatives."""
-
-    q_next: npt.NDArray[np.float64]
-    qd_next: npt.NDArray[np.float64]
-    tau_ext: npt.NDArray[np.float64]
-    dqdd_dq: npt.NDArray[np.float64]
-    dqdd_dqd: npt.NDArray[np.float64]
-    dqdd_dk: npt.NDArray[np.float64]
-    dtau_dq: npt.NDArray[np.float64]
-    dtau_dqd: npt.NDArray[np.float64]
-    dtau_dk: npt.NDArray[np.float64]
-
-
-def _evaluate(
+def _contact_terms(
     robot: RobotModel,
     data: pin.Data,
     q: npt.NDArray[np.float64],
     qd: npt.NDArray[np.float64],
     k: float,
+    contact: ContactGeometry,
+    delta: float,
+) -> tuple[npt.NDArray[np.float64], float, npt.NDArray[np.float64]]:
+    """The contact at X = [q, qd, k]: (Jn = n^T J_v (nq,), f_c, df_c/dX (2 nq + 1,)).
+
+    The contact's joint torque is J^T n f_c = Jn f_c; its linearisation keeps the force's
+    change, d(Jn f_c)/dX = Jn (x) df_c/dX, rank one (f_c dJn/dq is left out: at 5 N on the
+    561 N/m forearm it is ~2 N m/rad beside k Jn Jn^T's ~140, and less on stiffer contacts).
+    """
+    model, fid = robot.model, robot.tool_frame_id
+    pin.computeJointJacobians(model, data, q)
+    x = pin.updateFramePlacement(model, data, fid).translation
+    J = pin.getFrameJacobian(model, data, fid, _LWA)[:3]
+    n = contact.normal
+    Jn = n @ J  # (nq,): n^T J_v
+    d = float((contact.point_m - x) @ n)
+    f, dfdd, dfdv, dfdk = _contact_force(k, d, float(Jn @ qd), delta)
+    # d = (x_c - x) . n, so dd/dq = -Jn; xd_n = Jn . qd, so dxd_n/dqd = Jn.
+    df_dx = np.concatenate([-dfdd * Jn, dfdv * Jn, [dfdk]])
+    return Jn, f, df_dx
+
+
+def _predict(
+    robot: RobotModel,
+    data: pin.Data,
+    x: npt.NDArray[np.float64],
     tau: npt.NDArray[np.float64],
     contact: ContactGeometry,
     delta: float,
     h: float,
-) -> _Terms:
-    model, fid = robot.model, robot.tool_frame_id
-    pin.computeJointJacobians(model, data, q)
-    pin.updateFramePlacements(model, data)
-    J = pin.getFrameJacobian(model, data, fid, _LWA)[:3]
-    n = contact.normal
-    x = data.oMf[fid].translation
-    Jn = n @ J  # (nq,): n^T J_v
-    d = float((contact.point_m - x) @ n)
-    f, dfdd, dfdv, dfdk = _contact_force(k, d, float(Jn @ qd), delta)
-    tau_ext = Jn * f  # J^T n f_c
-    pin.computeABADerivatives(model, data, q, qd, tau + tau_ext)
-    qdd = data.ddq.copy()
-    Minv = np.triu(data.Minv) + np.triu(data.Minv, 1).T
-    # The contact torque's own derivatives (the rigid-body part is in ABA's): d = -Jn . dq.
-    dtau_dq = np.outer(Jn, -dfdd * Jn)
-    dtau_dqd = np.outer(Jn, dfdv * Jn)
-    dtau_dk = Jn * dfdk
-    qd_next = qd + h * qdd
-    return _Terms(
-        q_next=q + h * qd_next,
-        qd_next=qd_next,
-        tau_ext=tau_ext,
-        dqdd_dq=data.ddq_dq.copy() + Minv @ dtau_dq,
-        dqdd_dqd=data.ddq_dv.copy() + Minv @ dtau_dqd,
-        dqdd_dk=Minv @ dtau_dk,
-        dtau_dq=dtau_dq,
-        dtau_dqd=dtau_dqd,
-        dtau_dk=dtau_dk,
-    )
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """000 eq 1-4 from X = [q, qd, k]: (X_+, G = d(qdd)/dX (nq, 2 nq + 1))."""
+    n = robot.nq
+    q, qd = x[:n], x[n : 2 * n]
+    Jn, f, df_dx = _contact_terms(robot, data, q, qd, float(x[-1]), contact, delta)
+    pin.computeABADerivatives(robot.model, data, q, qd, tau + Jn * f)
+    # The rigid-body part is ABA's; the contact torque's own adds M^-1 Jn (x) df_c/dX.
+    G = np.outer(symmetric_from_upper(data.Minv) @ Jn, df_dx)
+    G[:, :n] += data.ddq_dq
+    G[:, n : 2 * n] += data.ddq_dv
+    qd_next = qd + h * data.ddq
+    return np.concatenate([q + h * qd_next, qd_next, x[-1:]]), G
 
 
 def impedance_force_n(
@@ -160,9 +156,7 @@ def semi_implicit_step(
     h: float,
 ) -> npt.NDArray[np.float64]:
     """000 eq 1-4: X_+ = f(X, tau) for X = [q, qd, k] (2 nq + 1,)."""
-    n = robot.nq
-    t = _evaluate(robot, data, x[:n], x[n : 2 * n], float(x[-1]), tau, contact, delta, h)
-    return np.concatenate([t.q_next, t.qd_next, [x[-1]]])
+    return _predict(robot, data, x, tau, contact, delta, h)[0]
 
 
 def linearise(
@@ -180,22 +174,22 @@ def linearise(
          [h G_q,       I + h G_qd,     h G_k  ],
          [0,           0,              1      ]]   with G_y = d(qdd)/dy.
     """
-    n = robot.nq
-    t = _evaluate(robot, data, x[:n], x[n : 2 * n], float(x[-1]), tau, contact, delta, h)
-    return _transition(t, n, h)
+    return _transition(_predict(robot, data, x, tau, contact, delta, h)[1], h)
 
 
-def _transition(t: _Terms, n: int, h: float) -> npt.NDArray[np.float64]:
-    eye = np.eye(n)
-    A = np.zeros((2 * n + 1, 2 * n + 1))
-    A[:n, :n] = eye + h * h * t.dqdd_dq
-    A[:n, n : 2 * n] = h * (eye + h * t.dqdd_dqd)
-    A[:n, -1] = h * h * t.dqdd_dk
-    A[n : 2 * n, :n] = h * t.dqdd_dq
-    A[n : 2 * n, n : 2 * n] = eye + h * t.dqdd_dqd
-    A[n : 2 * n, -1] = h * t.dqdd_dk
-    A[-1, -1] = 1.0
+@lru_cache(maxsize=8)
+def _free_transition(n: int, h: float) -> npt.NDArray[np.float64]:
+    """A without the acceleration's terms: q_+ = q + h qd, qd_+ = qd, k_+ = k (read-only)."""
+    A = np.eye(2 * n + 1)
+    A[:n, n : 2 * n] = h * np.eye(n)
+    A.flags.writeable = False
     return A
+
+
+def _transition(G: npt.NDArray[np.float64], h: float) -> npt.NDArray[np.float64]:
+    """`linearise`'s A from G = d(qdd)/dX: the free motion plus h^2 G on q_+, h G on qd_+."""
+    n = G.shape[0]
+    return _free_transition(n, h) + np.concatenate([(h * h) * G, h * G, np.zeros((1, 2 * n + 1))])
 
 
 @dataclass(frozen=True)
@@ -256,41 +250,59 @@ def ekf_step(
     """
     n = robot.nq
     mu, sigma = state.mu, state.sigma
-    t = _evaluate(
-        robot, data, mu[:n], mu[n : 2 * n], float(mu[-1]), tau_applied, contact, config.delta, h
-    )
-    A = _transition(t, n, h)
-    prior = np.concatenate([t.q_next, t.qd_next, [mu[-1]]])
+    prior, G = _predict(robot, data, mu, tau_applied, contact, config.delta, h)
+    A = _transition(G, h)
+    q_var, obs_var = _noise_variances(config, n)
     walk = config.k_walk * max(float(mu[-1]), config.k_min_n_per_m)
-    Q = np.concatenate(
-        [np.full(n, config.q_std_rad**2), np.full(n, config.qd_std_rad_s**2), [walk**2]]
+    P = A @ sigma @ A.T
+    diagonal = np.arange(2 * n + 1)
+    P[diagonal, diagonal] += q_var
+    P[-1, -1] += walk**2
+    # The observation at the predicted state: q and the contact's joint torque (eq 7), whose
+    # Jacobian is the rank-one Jn (x) df_c/dX below the identity on q.
+    Jn, f, df_dx = _contact_terms(
+        robot, data, prior[:n], prior[n : 2 * n], float(prior[-1]), contact, config.delta
     )
-    P = A @ sigma @ A.T + np.diag(Q)
-    # The observation at the predicted state: q and the contact's joint torque (eq 7).
-    o = _evaluate(
-        robot,
-        data,
-        prior[:n],
-        prior[n : 2 * n],
-        float(prior[-1]),
-        tau_applied,
-        contact,
-        config.delta,
-        h,
-    )
-    H = np.zeros((2 * n, 2 * n + 1))
-    H[:n, :n] = np.eye(n)
-    H[n:, :n] = o.dtau_dq
-    H[n:, n : 2 * n] = o.dtau_dqd
-    H[n:, -1] = o.dtau_dk
-    R = np.diag(
-        np.concatenate([np.full(n, config.obs_q_std_rad**2), np.full(n, config.obs_tau_std_nm**2)])
-    )
-    innovation = np.concatenate([q_meas - prior[:n], tau_ext_meas - o.tau_ext])
-    S = H @ P @ H.T + R
-    L = np.linalg.solve(S, H @ P).T  # Kalman gain P H^T S^-1 (S and P symmetric)
+    H = np.concatenate([_position_rows(n), np.outer(Jn, df_dx)])
+    innovation = np.concatenate([q_meas - prior[:n], tau_ext_meas - Jn * f])
+    HP = H @ P
+    S = HP @ H.T
+    S[diagonal[:-1], diagonal[:-1]] += obs_var
+    L = spd_solve(S, HP).T  # Kalman gain P H^T S^-1 (S and P symmetric, S positive definite)
     mu_new = prior + L @ innovation
     mu_new[-1] = min(max(float(mu_new[-1]), config.k_min_n_per_m), config.k_max_n_per_m)
-    I_LH = np.eye(2 * n + 1) - L @ H
-    sigma_new = I_LH @ P @ I_LH.T + L @ R @ L.T  # Joseph form: stays symmetric and PSD
+    I_LH = _identity(2 * n + 1) - L @ H
+    # Joseph form (stays symmetric and PSD); R is diagonal, so L R L^T = (L * diag R) L^T.
+    sigma_new = I_LH @ P @ I_LH.T + (L * obs_var) @ L.T
     return EkfState(mu_new, sigma_new)
+
+
+@lru_cache(maxsize=8)
+def _noise_variances(
+    config: EkfConfig, n: int
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """(Q's diagonal less the stiffness walk (2 n + 1,), R's diagonal (2 n,)), read-only."""
+    q_var = np.concatenate(
+        [np.full(n, config.q_std_rad**2), np.full(n, config.qd_std_rad_s**2), [0.0]]
+    )
+    obs_var = np.concatenate(
+        [np.full(n, config.obs_q_std_rad**2), np.full(n, config.obs_tau_std_nm**2)]
+    )
+    q_var.flags.writeable = obs_var.flags.writeable = False
+    return q_var, obs_var
+
+
+@lru_cache(maxsize=8)
+def _position_rows(n: int) -> npt.NDArray[np.float64]:
+    """H's rows for the measured q: [I, 0, 0] (n, 2 n + 1), read-only."""
+    rows = np.eye(n, 2 * n + 1)
+    rows.flags.writeable = False
+    return rows
+
+
+@lru_cache(maxsize=8)
+def _identity(n: int) -> npt.NDArray[np.float64]:
+    """I (n, n), read-only."""
+    eye = np.eye(n)
+    eye.flags.writeable = False
+    return eye

@@ -30,9 +30,17 @@ import numpy.typing as npt
 import osqp
 from scipy import sparse
 
+from haptics.dynamics import spd_solve
+from haptics.estimation.stiffness_ekf import (
+    ContactGeometry,
+    ekf_init,
+    ekf_step,
+    impedance_force_n,
+)
+
 if TYPE_CHECKING:
     from haptics.dynamics import SlaveDynamics
-    from haptics.estimation.stiffness_ekf import ContactGeometry, EkfConfig, EkfState
+    from haptics.estimation.stiffness_ekf import EkfConfig, EkfState
     from scene.contact import ContactRecord
     from scene.materials import Material
     from scene.robots import RobotModel
@@ -40,6 +48,9 @@ if TYPE_CHECKING:
 _SOLVED = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 # A plan stopped by the iteration cap is used only this close to feasible (N or m per row).
 _MAX_PRIMAL_RESIDUAL = 1e-4
+# Damping in J_v^+ = J_v^T (J_v J_v^T + damping)^-1: bounded at a singular pose.
+_DAMPING_3 = 1e-9 * np.eye(3)
+_DAMPING_3.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -268,9 +279,6 @@ class ContactEstimator:
         joint_bandwidth_hz: float,
         seed: int = 0,
     ) -> None:
-        import pinocchio as pin
-
-        self._pin = pin
         self.robot, self.ekf_config = robot, ekf
         self.mpc = MpcSolver(mpc)
         self.data = robot.model.createData()
@@ -288,8 +296,6 @@ class ContactEstimator:
         dt_s: float,
     ) -> None:
         """One EKF step for the tick that just ended (its torque, the force sensed after it)."""
-        from haptics.estimation.stiffness_ekf import ContactGeometry, ekf_init, ekf_step
-
         if self.geometry is None:
             if sensed is None or not (sensed.in_contact and sensed.normal_force_n > 0.5):
                 return
@@ -303,11 +309,12 @@ class ContactEstimator:
         # The first contact set the geometry and the state; every later tick has a sensed record.
         assert sensed is not None and self.state is not None
         cfg = self.ekf_config
-        J = dyn.J[:3]
-        tau_ext = J.T @ sensed.force_world_n + cfg.obs_tau_std_nm * self.rng.standard_normal(
-            dyn.q.shape[0]
-        )
-        q_meas = dyn.q + cfg.obs_q_std_rad * self.rng.standard_normal(dyn.q.shape[0])
+        n = dyn.q.shape[0]
+        # One draw for both sensors: the generator fills it in order, the torques' noise first,
+        # so the numbers are those of two draws in that order.
+        noise = self.rng.standard_normal(2 * n)
+        tau_ext = dyn.J[:3].T @ sensed.force_world_n + cfg.obs_tau_std_nm * noise[:n]
+        q_meas = dyn.q + cfg.obs_q_std_rad * noise[n:]
         self.state = ekf_step(
             self.state, self.robot, self.data, tau_prev, q_meas, tau_ext, self.geometry, cfg, dt_s
         )
@@ -341,13 +348,11 @@ class ContactEstimator:
             hertz_depth = (3.0 * desired_n / (4.0 * e_star * math.sqrt(r))) ** (2.0 / 3.0)
         impedance = float("nan")
         if self.geometry is not None and math.isfinite(k):
-            from haptics.estimation.stiffness_ekf import impedance_force_n
-
             rate = -float(self.geometry.normal @ dyn.v_world_tool[:3])  # the depth's rate
             impedance = impedance_force_n(lam_nn, k, self.ekf_config.delta, depth, rate)
         robot = self.robot
         Jv = dyn.J[:3]
-        dq_de = Jv.T @ np.linalg.solve(Jv @ Jv.T + 1e-9 * np.eye(3), s_n)  # J_v^+ n (into it)
+        dq_de = Jv.T @ spd_solve(Jv @ Jv.T + _DAMPING_3, s_n)  # J_v^+ n (into it)
         joints = JointLimits(
             dyn.q,
             robot.q_lower_rad,

@@ -31,12 +31,26 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from haptics.dynamics import SlaveDynamics, spd_solve
+from haptics.estimation.sensorless import symmetric_from_upper
 from scene.robots import RobotModel
 from teleop.config import HybridForceConfig
 from teleop.control.force_laws import LawInput, LawState, MpcSolver, effective_stiffness, gape_step
 from teleop.control.impedance import ControlOutput
 
 _DOWN = np.array([0.0, 0.0, -1.0])
+_DIAG_6 = np.arange(6)
+
+
+def _norm(v: npt.NDArray[np.float64]) -> float:
+    """|v| of a 3-vector (`np.linalg.norm`'s sqrt(v . v), without its ~3 us of dispatch)."""
+    return math.sqrt(float(v @ v))
+
+
+def _cross(a: npt.NDArray[np.float64], b: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """a x b of 3-vectors (`np.cross`'s products and differences; it takes ~10 us on these)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def check_hybrid(config: HybridForceConfig, dt_s: float) -> None:
@@ -127,7 +141,7 @@ def profile_slopes(
     one axis only (a straight path), that axis alone is regressed and the other slope is 0.
     """
     assert points_m.ndim == 2 and points_m.shape[1] == 3, points_m.shape
-    d = points_m - points_m.mean(axis=0)
+    d = points_m - points_m.sum(axis=0) / points_m.shape[0]  # the mean, as np.mean forms it
     x, y, z = d[:, 0], d[:, 1], d[:, 2]
     l10, l11, l12 = float(x @ z), float(x @ x), float(x @ y)
     l20, l22 = float(y @ z), float(y @ y)
@@ -163,7 +177,7 @@ def predict_normal(
     Returns:
         (3,) s_n, unit, into the surface.
     """
-    moved = float(np.linalg.norm(motion_m))
+    moved = _norm(motion_m)
     f = np.asarray(force_on_surface_n, dtype=float)
     # Below a few micrometres a period the tool is not sliding: static friction can point
     # anywhere in its cone (after a reversal it still holds the last slide's), so the force says
@@ -172,7 +186,7 @@ def predict_normal(
         return previous
     s_f = motion_m / moved  # eq 34
     f = f - float(f @ s_f) * s_f  # eq 35-36: the friction part along the motion removed
-    norm = float(np.linalg.norm(f))
+    norm = _norm(f)
     if norm < min_force_n:
         return previous
     return f / norm  # eq 37
@@ -190,8 +204,8 @@ def orientation_step(
     frame (R_i times a rotation about R_i^T f_r).
     """
     z = R_world_tool[:, 2]
-    axis = np.cross(z, s_n)  # eq 39
-    sin = float(np.linalg.norm(axis))
+    axis = _cross(z, s_n)  # eq 39
+    sin = _norm(axis)
     theta = math.acos(max(-1.0, min(1.0, float(z @ s_n))))  # eq 40
     if sin < 1e-12 or theta < 1e-12:
         return R_world_tool.copy()
@@ -274,10 +288,10 @@ def outer_step(
     # centre's misses the sphere turning in place (the orientation adjustment does that): either
     # way the friction left in F_n tilts the normal, which turns the tool, which slides it more.
     v, w = dyn.v_world_tool[:3], dyn.v_world_tool[3:]
-    slip = (v + np.cross(w, tool_radius_m * state.s_n)) * config.period_s
+    slip = (v + _cross(w, tool_radius_m * state.s_n)) * config.period_s
     measured = predict_normal(force_on_surface_n, slip, state.s_n, config.min_normal_force_n)
     blended = state.s_n + config.normal_smoothing * (measured - state.s_n)
-    s_n = blended / float(np.linalg.norm(blended))
+    s_n = blended / _norm(blended)
     force = float(force_on_surface_n @ s_n)
     if state.x_d_m is None:
         # The first period: the demand starts where the tool is (e out of the surface by the
@@ -351,12 +365,13 @@ def ik_step(
 
     The redundant Panda's spare motion pulls gently toward its home posture.
     """
-    pin.framesForwardKinematics(robot.model, data, q_d)
-    T = data.oMf[robot.tool_frame_id]
-    err = np.concatenate([x_d_m - T.translation, pin.log3(R_d @ T.rotation.T)])
+    # computeJointJacobians runs the forward kinematics the frame placement needs.
     pin.computeJointJacobians(robot.model, data, q_d)
+    T = pin.updateFramePlacement(robot.model, data, robot.tool_frame_id)
+    err = np.concatenate([x_d_m - T.translation, pin.log3(R_d @ T.rotation.T)])
     J = pin.getFrameJacobian(robot.model, data, robot.tool_frame_id, pin.LOCAL_WORLD_ALIGNED)
-    JJt = J @ J.T + damping * np.eye(6)
+    JJt = J @ J.T
+    JJt[_DIAG_6, _DIAG_6] += damping
     dq = J.T @ spd_solve(JJt, err)
     if robot.nq > 6:
         null = np.eye(robot.nq) - J.T @ spd_solve(JJt, J)
@@ -376,8 +391,9 @@ def joint_position_control(
     """
     w = 2.0 * math.pi * config.joint_bandwidth_hz
     acc = w * w * (q_d - dyn.q) - 2.0 * config.joint_damping_ratio * w * dyn.qd
-    M = np.triu(dyn.M_upper) + np.triu(dyn.M_upper, 1).T
-    M[np.diag_indices_from(M)] += config.joint_min_inertia_kg_m2
+    M = symmetric_from_upper(dyn.M_upper)
+    if config.joint_min_inertia_kg_m2:  # adding 0 would change nothing
+        M[np.diag_indices_from(M)] += config.joint_min_inertia_kg_m2
     tau_task = M @ acc + (dyn.nle - dyn.gravity)
     tau = tau_task + dyn.gravity
     limit = robot.tau_max_nm
