@@ -11,6 +11,7 @@ import pinocchio as pin
 from scipy.linalg.lapack import dposv as _dposv
 
 from haptics.jit import kernel, matmul, matvec, spd_solve_upper
+from scene.frozen import fast_init
 from scene.robots import RobotModel
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -36,6 +37,7 @@ def spd_solve(A: npt.NDArray[np.float64], B: npt.NDArray[np.float64]) -> npt.NDA
     return cast("npt.NDArray[np.float64]", np.linalg.solve(full, B))
 
 
+@fast_init
 @dataclass(frozen=True)
 class SlaveDynamics:
     """Kinematics and dynamics of the slave at (q, qd), tool frame `tool_sphere`.

@@ -16,6 +16,7 @@ from scipy import signal
 
 from haptics._checks import positive
 from haptics.jit import kernel
+from scene.frozen import fast_init
 
 
 def clamp_force_norm(
@@ -82,6 +83,7 @@ def ramp_value(t_since_onset_s: float, t0_s: float, shape: str = "linear") -> fl
     return blend(t_since_onset_s / t0_s)
 
 
+@fast_init
 @dataclass(frozen=True)
 class RampState:
     """Contact bookkeeping for S(t).

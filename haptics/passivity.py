@@ -14,7 +14,10 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from scene.frozen import fast_init
 
+
+@fast_init
 @dataclass(frozen=True)
 class PassivityState:
     """Attributes:

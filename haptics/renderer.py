@@ -40,6 +40,7 @@ from haptics.rigid import (
 )
 from haptics.soft import DeformationState, deformation_rates, hertz_force_n, kelvin_voigt_force_n
 from scene.contact import ContactRecord
+from scene.frozen import fast_init
 from scene.materials import Material, get_material, linearised_hertz_stiffness_n_per_m
 
 
@@ -154,6 +155,7 @@ def _terms(
     return MaterialTerms(material, model, k, b)
 
 
+@fast_init
 @dataclass(frozen=True)
 class RenderInput:
     """What the renderer reads each tick.
@@ -173,6 +175,7 @@ class RenderInput:
     t_s: float
 
 
+@fast_init
 @dataclass(frozen=True)
 class RendererState:
     """What the renderer carries from tick to tick."""
@@ -185,6 +188,7 @@ class RendererState:
     rejected_inputs: int = 0
 
 
+@fast_init
 @dataclass(frozen=True)
 class RenderOutput:
     """One tick of rendering.

@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 from haptics._checks import finite, non_negative, positive
+from scene.frozen import fast_init
 
 
 def kelvin_voigt_force_n(
@@ -33,6 +34,7 @@ def kelvin_voigt_force_n(
     return max(0.0, mass_kg * xdd_m_s2 + damping_n_s_per_m * xd_m_s + stiffness_n_per_m * x_m)
 
 
+@fast_init
 @dataclass(frozen=True)
 class DeformationState:
     """The last two deformations, for finite-difference velocity and acceleration."""

@@ -10,6 +10,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from scene.frozen import fast_init
+
 # Indices into a pybullet contact-point tuple (see pybullet's getContactPoints).
 _BODY_A, _BODY_B, _LINK_A, _LINK_B = 1, 2, 3, 4
 _POS_ON_A, _POS_ON_B, _NORMAL_ON_B, _DISTANCE, _NORMAL_FORCE = 5, 6, 7, 8, 9
@@ -22,6 +24,7 @@ def _zeros3() -> npt.NDArray[np.float64]:
     return out
 
 
+@fast_init
 @dataclass(frozen=True)
 class ContactRecord:
     """The contact on the tool after one physics step, summed over its contact points.

@@ -16,6 +16,7 @@ from haptics.estimation.sensorless import DriveSimulation
 from haptics.renderer import HapticRenderer, RendererParams, RenderInput, RenderOutput
 from scene.config import CONTACT_SURFACES
 from scene.contact import ContactRecord
+from scene.frozen import fast_init
 from scene.materials import get_material
 from scene.robots import RobotModel, load_robot, tool_pose
 from scene.world import PhysicsWorld
@@ -77,6 +78,7 @@ _ZERO3.flags.writeable = False
 LIMIT_NAMES: tuple[str, ...] = ("joint_position", "joint_velocity", "torque", "box", "force_cap")
 
 
+@fast_init
 @dataclass(frozen=True)
 class StepSnapshot:
     """What one tick produced; immutable, safe to hand to another thread.

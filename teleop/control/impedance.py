@@ -10,6 +10,7 @@ import pinocchio as pin
 
 from haptics.dynamics import SlaveDynamics
 from haptics.jit import kernel, matvec, spd_solve_upper
+from scene.frozen import fast_init
 from scene.robots import RobotModel
 from teleop.config import ControllerConfig
 
@@ -39,6 +40,7 @@ class ImpedanceGains:
         )
 
 
+@fast_init
 @dataclass(frozen=True)
 class ControlOutput:
     """What the controller computed this tick.

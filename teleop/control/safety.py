@@ -15,9 +15,11 @@ import numpy as np
 import numpy.typing as npt
 
 from haptics.jit import kernel
+from scene.frozen import fast_init
 from teleop.config import SafetyConfig
 
 
+@fast_init
 @dataclass(frozen=True)
 class JointLimitResult:
     """What the joint limits did to one command.

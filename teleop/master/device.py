@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from scene.frozen import fast_init
+
 MASTER_KINDS = ("kinematic", "device")
 
 
@@ -57,6 +59,7 @@ class MasterConfig:
             )
 
 
+@fast_init
 @dataclass(frozen=True)
 class DeviceState:
     """The handle: position and velocity in the master frame (origin at the workspace centre)."""
@@ -107,6 +110,7 @@ def _clamp_box(
     return np.clip(x, (-hx, -hy, -hz), (hx, hy, hz))
 
 
+@fast_init
 @dataclass(frozen=True)
 class MasterState:
     """The master after a read: its last valid target and what it rejected.

@@ -16,6 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from haptics.feedback import LowPass, LowPassState, design_lowpass, lowpass_init, lowpass_step
+from scene.frozen import fast_init
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,7 @@ class FilterConfig:
 # -- sliding average (and 003's outlier rejection in front of it) -------------------------------
 
 
+@fast_init
 @dataclass(frozen=True)
 class SlidingAverageState:
     """The last `window` samples, a ring buffer (rows beyond `count` are unused)."""

@@ -8,6 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from scene.frozen import fast_init
+
 
 @dataclass(frozen=True)
 class MappingConfig:
@@ -94,6 +96,7 @@ def mapping_bounds(anchor: FixedMapping, config: MappingConfig) -> MappingBounds
     )
 
 
+@fast_init
 @dataclass(frozen=True)
 class MappingState:
     """Attributes:
