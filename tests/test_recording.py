@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from teleop.record.recording import RecordingError, package_versions, read_recording
+from teleop.record.recording import RecordingError, read_recording
 from teleop.record.scripted import ScriptError, load_script, replay, run_script
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -28,12 +28,13 @@ def test_there_is_a_golden_recording_for_every_scenario() -> None:
 
 @pytest.mark.parametrize("golden", GOLDEN, ids=lambda p: p.stem)
 def test_golden_recording_replays(golden: Path) -> None:
-    """Bit for bit with the package versions it was recorded with; within 1e-6 otherwise
-    (another numpy, pybullet or pinocchio build may round differently; see the README)."""
+    """Bit for bit with the package versions and CPU features it was recorded with; within
+    1e-6 otherwise (another numpy, pybullet or pinocchio build, or numpy's SIMD kernels on
+    another CPU, may round differently; see the README)."""
     recording = read_recording(golden)
     assert not recording.truncated
     report = replay(recording, tolerance=0.0)
-    if recording.header["packages"] == package_versions():
+    if report["same_packages"] and report["same_host"]:
         assert report["ok"], report["deviation"]
         assert all(d["max"] == 0.0 for d in report["deviation"].values())
     else:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import importlib.metadata
 import json
 import math
+import platform
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,7 +37,7 @@ TICK_TOPIC = "/telehaptics/tick"
 EVENT_TOPIC = "/telehaptics/event"
 _CHUNK_BYTES = 200_000
 _FLUSH_EVERY_TICKS = 500
-_VERSIONED_PACKAGES = ("numpy", "pybullet", "pin", "scipy")
+_VERSIONED_PACKAGES = ("numpy", "pybullet", "pin", "scipy", "numba")
 
 _EVENT_SCHEMA = {"type": "object", "title": "telehaptics.Event"}
 
@@ -54,6 +55,23 @@ def package_versions() -> dict[str, str]:
         except importlib.metadata.PackageNotFoundError:
             out[name] = "missing"
     return out
+
+
+def arithmetic_host() -> dict[str, Any]:
+    """What of this machine a bit-for-bit replay also depends on: numpy and OpenBLAS pick their
+    SIMD kernels by the CPU's features at run time, so the same packages on another CPU can
+    round the last bit differently (seen: goldens recorded on one VM, replayed on another with
+    the same packages, deviated by 5e-9 N)."""
+    # numpy's own table of the features it dispatches on (a private module: import_module).
+    try:
+        umath = importlib.import_module("numpy._core._multiarray_umath")
+        features: dict[str, bool] = dict(getattr(umath, "__cpu_features__", {}))
+    except ImportError:  # another numpy layout: the machine alone
+        features = {}
+    return {
+        "machine": platform.machine(),
+        "cpu_features": sorted(name for name, on in features.items() if on),
+    }
 
 
 def _floats(a: npt.NDArray[np.float64]) -> list[float | None]:
@@ -116,6 +134,7 @@ class Recorder:
             "config": config_to_dict(config),
             "provenance": provenance,
             "packages": package_versions(),
+            "host": arithmetic_host(),
         }
         self._writer.add_metadata("telehaptics", {"header": json.dumps(header)})
         self._file.flush()  # the header reaches the disk before the first tick

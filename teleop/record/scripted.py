@@ -54,6 +54,7 @@ from teleop.master.sources import JitterConfig, Jittered, MasterSource, Waypoint
 from teleop.record.recording import (
     Recorder,
     Recording,
+    arithmetic_host,
     package_versions,
     read_recording,
     tick_record,
@@ -357,6 +358,7 @@ def replay(recording: Recording, tolerance: float = 0.0) -> dict[str, Any]:
         "tolerance": tolerance,
         "deviation": deviation,
         "same_packages": recording.header.get("packages") == package_versions(),
+        "same_host": recording.header.get("host") == arithmetic_host(),
     }
 
 
