@@ -23,13 +23,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from functools import lru_cache
 
 import numpy as np
 import numpy.typing as npt
 
 from haptics.config import SensorlessConfig
 from haptics.dynamics import SlaveDynamics
+from haptics.jit import kernel
 
 
 @dataclass(frozen=True)
@@ -73,12 +73,38 @@ def joint_friction_nm(
         sign_eps_rad_s: 0 for eq 4's sgn(qd); > 0 replaces it with tanh(qd / eps), which the
             simulated truth needs (a discontinuous friction torque chatters at rest).
     """
-    minus_a = -np.abs(qd_rad_s)
+    # The sign outside the kernel: numpy's vectorised tanh rounds differently from the libm one
+    # a kernel calls, and with numpy's the simulation's friction stays what it always was.
     sign = np.tanh(qd_rad_s / sign_eps_rad_s) if sign_eps_rad_s > 0 else np.sign(qd_rad_s)
-    coulomb = p.alpha_c_nm + (p.alpha_cl + p.alpha_sl * np.exp(minus_a / p.beta_l_rad_s)) * np.abs(
-        tau_load_nm
+    return _friction(
+        qd_rad_s,
+        sign,
+        tau_load_nm,
+        p.alpha_c_nm,
+        p.alpha_cl,
+        p.alpha_sl,
+        p.beta_l_rad_s,
+        p.alpha_v_nm,
+        p.beta_v_rad_s,
     )
-    viscous = p.alpha_v_nm * (1.0 - np.exp(minus_a / p.beta_v_rad_s))
+
+
+@kernel
+def _friction(
+    qd: npt.NDArray[np.float64],
+    sign: npt.NDArray[np.float64],
+    tau_load: npt.NDArray[np.float64],
+    alpha_c: npt.NDArray[np.float64],
+    alpha_cl: npt.NDArray[np.float64],
+    alpha_sl: npt.NDArray[np.float64],
+    beta_l: npt.NDArray[np.float64],
+    alpha_v: npt.NDArray[np.float64],
+    beta_v: npt.NDArray[np.float64],
+) -> npt.NDArray[np.float64]:
+    """`joint_friction_nm` on its parameters and sgn(qd) (one compiled pass, not 14 calls)."""
+    minus_a = -np.abs(qd)
+    coulomb = alpha_c + (alpha_cl + alpha_sl * np.exp(minus_a / beta_l)) * np.abs(tau_load)
+    viscous = alpha_v * (1.0 - np.exp(minus_a / beta_v))
     return (coulomb + viscous) * sign
 
 
@@ -105,16 +131,42 @@ def motor_current_a(
     With theta = N q (motor angle), tau_s = N (K_t I - J_m theta_dd) gives
     I = (tau_s / N + J_m N qdd) / K_t.
     """
-    n = d.gear_ratio
-    return (tau_s_nm / n + d.rotor_inertia_kg_m2 * n * qdd_rad_s2) / d.torque_constant_nm_per_a
+    return _motor_current(
+        tau_s_nm, qdd_rad_s2, d.torque_constant_nm_per_a, d.gear_ratio, d.rotor_inertia_kg_m2
+    )
+
+
+@kernel
+def _motor_current(
+    tau_s: npt.NDArray[np.float64],
+    qdd: npt.NDArray[np.float64],
+    K_t: npt.NDArray[np.float64],
+    n: npt.NDArray[np.float64],
+    J_m: npt.NDArray[np.float64],
+) -> npt.NDArray[np.float64]:
+    """`motor_current_a` on the drive's arrays."""
+    return (tau_s / n + J_m * n * qdd) / K_t
 
 
 def output_torque_nm(
     current_a: npt.NDArray[np.float64], qdd_rad_s2: npt.NDArray[np.float64], d: DriveParams
 ) -> npt.NDArray[np.float64]:
     """001 eq 2: tau_s = N (K_t I - J_m N qdd)."""
-    n = d.gear_ratio
-    return n * (d.torque_constant_nm_per_a * current_a - d.rotor_inertia_kg_m2 * n * qdd_rad_s2)
+    return _output_torque(
+        current_a, qdd_rad_s2, d.torque_constant_nm_per_a, d.gear_ratio, d.rotor_inertia_kg_m2
+    )
+
+
+@kernel
+def _output_torque(
+    current: npt.NDArray[np.float64],
+    qdd: npt.NDArray[np.float64],
+    K_t: npt.NDArray[np.float64],
+    n: npt.NDArray[np.float64],
+    J_m: npt.NDArray[np.float64],
+) -> npt.NDArray[np.float64]:
+    """`output_torque_nm` on the drive's arrays."""
+    return n * (K_t * current - J_m * n * qdd)
 
 
 def _zeros() -> npt.NDArray[np.float64]:
@@ -142,22 +194,6 @@ class ForceEstimate:
     tau_ext_nm: npt.NDArray[np.float64]
     force_world_n: npt.NDArray[np.float64]
     wrench_world: npt.NDArray[np.float64]
-
-
-@lru_cache(maxsize=8)
-def _upper_mask(n: int) -> npt.NDArray[np.bool_]:
-    """(n, n) True on and above the diagonal (read-only: the cache shares it)."""
-    mask = np.triu(np.ones((n, n), dtype=bool))
-    mask.flags.writeable = False
-    return mask
-
-
-def symmetric_from_upper(upper: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-    """The full symmetric matrix whose upper triangle `upper` holds (pinocchio fills M, M^-1 so).
-
-    The same numbers as `np.triu(U) + np.triu(U, 1).T` in one call instead of seven (~20 us).
-    """
-    return np.where(_upper_mask(upper.shape[0]), upper, upper.T)
 
 
 def lowpass_alpha(cutoff_hz: float, dt_s: float) -> float:
@@ -199,15 +235,43 @@ def estimate_external_force(
         (new state, estimate).
     """
     qd = dyn.qd if qd_start_rad_s is None else qd_start_rad_s
-    qdd = (qd_next_rad_s - qd) / dt_s
-    tau_d = symmetric_from_upper(dyn.M_upper) @ qdd + dyn.nle  # eq 3
     tau_f = joint_friction_nm(qd, dyn.gravity, friction, sign_eps_rad_s)  # eq 4, identified
-    tau_s = output_torque_nm(current_a, qdd, drive)  # eq 2
-    raw = tau_d + tau_f - tau_s  # eq 1
+    raw = _unfiltered_external_torque(
+        qd,
+        qd_next_rad_s,
+        dt_s,
+        dyn.M_upper,
+        dyn.nle,
+        tau_f,
+        current_a,
+        drive.torque_constant_nm_per_a,
+        drive.gear_ratio,
+        drive.rotor_inertia_kg_m2,
+    )
     previous = state.tau_ext_filtered
     tau_ext = raw if previous.size == 0 else previous + alpha * (raw - previous)
     wrench = dyn.JbarT @ tau_ext  # eq 8
     return EstimatorState(qd_next_rad_s.copy(), tau_ext), ForceEstimate(tau_ext, wrench[:3], wrench)
+
+
+@kernel
+def _unfiltered_external_torque(
+    qd: npt.NDArray[np.float64],
+    qd_next: npt.NDArray[np.float64],
+    dt: float,
+    M_upper: npt.NDArray[np.float64],
+    nle: npt.NDArray[np.float64],
+    tau_f: npt.NDArray[np.float64],
+    current: npt.NDArray[np.float64],
+    K_t: npt.NDArray[np.float64],
+    n: npt.NDArray[np.float64],
+    J_m: npt.NDArray[np.float64],
+) -> npt.NDArray[np.float64]:
+    """001 eq 1-3 with the friction tau_f: tau_d + tau_f - tau_s, qdd from the two velocities."""
+    qdd = (qd_next - qd) / dt
+    M = np.triu(M_upper) + np.triu(M_upper, 1).T
+    tau_d = M @ qdd + nle  # eq 3
+    return tau_d + tau_f - _output_torque(current, qdd, K_t, n, J_m)  # eq 1, with eq 2
 
 
 def drive_models(
@@ -293,6 +357,19 @@ class DriveSimulation:
         self._tau_s = np.zeros(tau_max_nm.shape[0])
         self._dyn: SlaveDynamics | None = None
         self.friction_nm = np.zeros(tau_max_nm.shape[0])
+        self._warm_kernels()
+
+    def _warm_kernels(self) -> None:
+        """Runs the drive's kernels once (numba compiles them, or loads them from its disk cache,
+        on a first call), so that no tick waits for a compile."""
+        zeros, nq = np.zeros_like(self._tau_s), self._tau_s.shape[0]
+        joint_friction_nm(zeros, zeros, self.friction, self.config.sign_eps_rad_s)
+        motor_current_a(zeros, zeros, self.drive)
+        d = self.id_drive
+        K_t, n, J_m = d.torque_constant_nm_per_a, d.gear_ratio, d.rotor_inertia_kg_m2
+        _unfiltered_external_torque(
+            zeros, zeros, self.dt_s, np.eye(nq), zeros, zeros, zeros, K_t, n, J_m
+        )
 
     def link_torque(
         self, tau_s_nm: npt.NDArray[np.float64], dyn: SlaveDynamics

@@ -25,8 +25,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from haptics.dynamics import spd_solve
-from haptics.estimation.sensorless import symmetric_from_upper
+from haptics.jit import kernel
 from scene.robots import RobotModel
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -67,6 +66,7 @@ class EkfConfig:
     k_max_n_per_m: float = 1e7
 
 
+@kernel
 def _contact_force(
     k: float, d: float, xd_n: float, delta: float
 ) -> tuple[float, float, float, float]:
@@ -88,23 +88,34 @@ def _contact_terms(
     contact: ContactGeometry,
     delta: float,
 ) -> tuple[npt.NDArray[np.float64], float, npt.NDArray[np.float64]]:
-    """The contact at X = [q, qd, k]: (Jn = n^T J_v (nq,), f_c, df_c/dX (2 nq + 1,)).
-
-    The contact's joint torque is J^T n f_c = Jn f_c; its linearisation keeps the force's
-    change, d(Jn f_c)/dX = Jn (x) df_c/dX, rank one (f_c dJn/dq is left out: at 5 N on the
-    561 N/m forearm it is ~2 N m/rad beside k Jn Jn^T's ~140, and less on stiffer contacts).
-    """
+    """The contact at X = [q, qd, k]: (Jn = n^T J_v (nq,), f_c, df_c/dX (2 nq + 1,))."""
     model, fid = robot.model, robot.tool_frame_id
     pin.computeJointJacobians(model, data, q)
     x = pin.updateFramePlacement(model, data, fid).translation
-    J = pin.getFrameJacobian(model, data, fid, _LWA)[:3]
-    n = contact.normal
-    Jn = n @ J  # (nq,): n^T J_v
-    d = float((contact.point_m - x) @ n)
-    f, dfdd, dfdv, dfdk = _contact_force(k, d, float(Jn @ qd), delta)
+    J = pin.getFrameJacobian(model, data, fid, _LWA)
+    return _contact_linearisation(J, x, contact.normal, contact.point_m, qd, k, delta)
+
+
+@kernel
+def _contact_linearisation(
+    J: npt.NDArray[np.float64],
+    x: npt.NDArray[np.float64],
+    normal: npt.NDArray[np.float64],
+    point: npt.NDArray[np.float64],
+    qd: npt.NDArray[np.float64],
+    k: float,
+    delta: float,
+) -> tuple[npt.NDArray[np.float64], float, npt.NDArray[np.float64]]:
+    """`_contact_terms` from the tool's Jacobian J (6, nq) and centre x.
+
+    The contact's joint torque is J^T n f_c = Jn f_c; its linearisation keeps the force's
+    change, d(Jn f_c)/dX = Jn (x) df_c/dX (f_c dJn/dq is left out: it is of order f_c times
+    the arm's reach, small beside k Jn Jn^T once k is in the hundreds of N/m).
+    """
+    Jn = normal @ J[:3]  # (nq,): n^T J_v
+    f, dfdd, dfdv, dfdk = _contact_force(k, float((point - x) @ normal), float(Jn @ qd), delta)
     # d = (x_c - x) . n, so dd/dq = -Jn; xd_n = Jn . qd, so dxd_n/dqd = Jn.
-    df_dx = np.concatenate([-dfdd * Jn, dfdv * Jn, [dfdk]])
-    return Jn, f, df_dx
+    return Jn, f, np.concatenate((-dfdd * Jn, dfdv * Jn, np.array([dfdk])))
 
 
 def _predict(
@@ -121,12 +132,31 @@ def _predict(
     q, qd = x[:n], x[n : 2 * n]
     Jn, f, df_dx = _contact_terms(robot, data, q, qd, float(x[-1]), contact, delta)
     pin.computeABADerivatives(robot.model, data, q, qd, tau + Jn * f)
-    # The rigid-body part is ABA's; the contact torque's own adds M^-1 Jn (x) df_c/dX.
-    G = np.outer(symmetric_from_upper(data.Minv) @ Jn, df_dx)
-    G[:, :n] += data.ddq_dq
-    G[:, n : 2 * n] += data.ddq_dv
-    qd_next = qd + h * data.ddq
-    return np.concatenate([q + h * qd_next, qd_next, x[-1:]]), G
+    return _semi_implicit(x, data.ddq, data.ddq_dq, data.ddq_dv, data.Minv, Jn, df_dx, h)
+
+
+@kernel
+def _semi_implicit(
+    x: npt.NDArray[np.float64],
+    ddq: npt.NDArray[np.float64],
+    ddq_dq: npt.NDArray[np.float64],
+    ddq_dv: npt.NDArray[np.float64],
+    Minv_upper: npt.NDArray[np.float64],
+    Jn: npt.NDArray[np.float64],
+    df_dx: npt.NDArray[np.float64],
+    h: float,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """`_predict` from ABA's qdd, its derivatives and M^-1 (upper triangle, as pinocchio
+    fills it) at X, with the contact's Jn and df_c/dX."""
+    n = ddq.shape[0]
+    # The rigid-body part is ABA's; the contact torque Jn f_c adds M^-1 d(Jn f_c)/dX.
+    Minv = np.triu(Minv_upper) + np.triu(Minv_upper, 1).T
+    G = np.empty((n, 2 * n + 1))
+    G[:, :n] = ddq_dq + Minv @ np.outer(Jn, df_dx[:n])
+    G[:, n : 2 * n] = ddq_dv + Minv @ np.outer(Jn, df_dx[n : 2 * n])
+    G[:, 2 * n] = Minv @ (Jn * df_dx[2 * n])
+    qd_next = x[n : 2 * n] + h * ddq
+    return np.concatenate((x[:n] + h * qd_next, qd_next, x[2 * n :])), G
 
 
 def impedance_force_n(
@@ -177,19 +207,21 @@ def linearise(
     return _transition(_predict(robot, data, x, tau, contact, delta, h)[1], h)
 
 
-@lru_cache(maxsize=8)
-def _free_transition(n: int, h: float) -> npt.NDArray[np.float64]:
-    """A without the acceleration's terms: q_+ = q + h qd, qd_+ = qd, k_+ = k (read-only)."""
-    A = np.eye(2 * n + 1)
-    A[:n, n : 2 * n] = h * np.eye(n)
-    A.flags.writeable = False
-    return A
-
-
+@kernel
 def _transition(G: npt.NDArray[np.float64], h: float) -> npt.NDArray[np.float64]:
-    """`linearise`'s A from G = d(qdd)/dX: the free motion plus h^2 G on q_+, h G on qd_+."""
+    """`linearise`'s A from G = d(qdd)/dX = [G_q, G_qd, G_k]."""
     n = G.shape[0]
-    return _free_transition(n, h) + np.concatenate([(h * h) * G, h * G, np.zeros((1, 2 * n + 1))])
+    eye = np.eye(n)
+    G_q, G_qd, G_k = G[:, :n], G[:, n : 2 * n], G[:, 2 * n]
+    A = np.zeros((2 * n + 1, 2 * n + 1))
+    A[:n, :n] = eye + h * h * G_q
+    A[:n, n : 2 * n] = h * (eye + h * G_qd)
+    A[:n, 2 * n] = h * h * G_k
+    A[n : 2 * n, :n] = h * G_q
+    A[n : 2 * n, n : 2 * n] = eye + h * G_qd
+    A[n : 2 * n, 2 * n] = h * G_k
+    A[2 * n, 2 * n] = 1.0
+    return A
 
 
 @dataclass(frozen=True)
@@ -249,32 +281,64 @@ def ekf_step(
         The posterior at the tick's end.
     """
     n = robot.nq
-    mu, sigma = state.mu, state.sigma
-    prior, G = _predict(robot, data, mu, tau_applied, contact, config.delta, h)
-    A = _transition(G, h)
+    prior, G = _predict(robot, data, state.mu, tau_applied, contact, config.delta, h)
     q_var, obs_var = _noise_variances(config, n)
-    walk = config.k_walk * max(float(mu[-1]), config.k_min_n_per_m)
-    P = A @ sigma @ A.T
-    diagonal = np.arange(2 * n + 1)
-    P[diagonal, diagonal] += q_var
-    P[-1, -1] += walk**2
-    # The observation at the predicted state: q and the contact's joint torque (eq 7), whose
-    # Jacobian is the rank-one Jn (x) df_c/dX below the identity on q.
+    walk = config.k_walk * max(float(state.mu[-1]), config.k_min_n_per_m)
+    P = _predicted_covariance(_transition(G, h), state.sigma, q_var, walk**2)
+    # The observation at the predicted state: q and the contact's joint torque (eq 7).
     Jn, f, df_dx = _contact_terms(
         robot, data, prior[:n], prior[n : 2 * n], float(prior[-1]), contact, config.delta
     )
-    H = np.concatenate([_position_rows(n), np.outer(Jn, df_dx)])
-    innovation = np.concatenate([q_meas - prior[:n], tau_ext_meas - Jn * f])
+    mu, sigma = _update(prior, P, Jn, f, df_dx, q_meas, tau_ext_meas, obs_var)
+    mu[-1] = min(max(float(mu[-1]), config.k_min_n_per_m), config.k_max_n_per_m)
+    return EkfState(mu, sigma)
+
+
+@kernel
+def _predicted_covariance(
+    A: npt.NDArray[np.float64],
+    sigma: npt.NDArray[np.float64],
+    q_var: npt.NDArray[np.float64],
+    walk_var: float,
+) -> npt.NDArray[np.float64]:
+    """A sigma A^T + Q, Q diagonal: q_var, with the stiffness's walk on its last entry."""
+    P = A @ sigma @ A.T
+    for i in range(P.shape[0]):
+        P[i, i] += q_var[i]
+    P[-1, -1] += walk_var
+    return P
+
+
+@kernel
+def _update(
+    prior: npt.NDArray[np.float64],
+    P: npt.NDArray[np.float64],
+    Jn: npt.NDArray[np.float64],
+    f: float,
+    df_dx: npt.NDArray[np.float64],
+    q_meas: npt.NDArray[np.float64],
+    tau_ext_meas: npt.NDArray[np.float64],
+    obs_var: npt.NDArray[np.float64],
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """The EKF update with the observation h(X) = [q, Jn f_c] linearised at the prior: H is the
+    identity on q above the rank-one Jn (x) df_c/dX; R is diagonal (obs_var)."""
+    n = Jn.shape[0]
+    H = np.zeros((2 * n, 2 * n + 1))
+    for i in range(n):
+        H[i, i] = 1.0
+    H[n:] = np.outer(Jn, df_dx)
+    innovation = np.concatenate((q_meas - prior[:n], tau_ext_meas - Jn * f))
     HP = H @ P
     S = HP @ H.T
-    S[diagonal[:-1], diagonal[:-1]] += obs_var
-    L = spd_solve(S, HP).T  # Kalman gain P H^T S^-1 (S and P symmetric, S positive definite)
-    mu_new = prior + L @ innovation
-    mu_new[-1] = min(max(float(mu_new[-1]), config.k_min_n_per_m), config.k_max_n_per_m)
-    I_LH = _identity(2 * n + 1) - L @ H
+    for i in range(2 * n):
+        S[i, i] += obs_var[i]
+    # The Kalman gain P H^T S^-1 (S and P symmetric). numba's solve gives the solution in
+    # column order: made row-ordered, as numpy's is, the products below are numpy's, bit for bit.
+    L = np.ascontiguousarray(np.linalg.solve(S, HP)).T
+    mu = prior + L @ innovation
+    I_LH = np.eye(2 * n + 1) - L @ H
     # Joseph form (stays symmetric and PSD); R is diagonal, so L R L^T = (L * diag R) L^T.
-    sigma_new = I_LH @ P @ I_LH.T + (L * obs_var) @ L.T
-    return EkfState(mu_new, sigma_new)
+    return mu, I_LH @ P @ I_LH.T + (L * obs_var) @ L.T
 
 
 @lru_cache(maxsize=8)
@@ -290,19 +354,3 @@ def _noise_variances(
     )
     q_var.flags.writeable = obs_var.flags.writeable = False
     return q_var, obs_var
-
-
-@lru_cache(maxsize=8)
-def _position_rows(n: int) -> npt.NDArray[np.float64]:
-    """H's rows for the measured q: [I, 0, 0] (n, 2 n + 1), read-only."""
-    rows = np.eye(n, 2 * n + 1)
-    rows.flags.writeable = False
-    return rows
-
-
-@lru_cache(maxsize=8)
-def _identity(n: int) -> npt.NDArray[np.float64]:
-    """I (n, n), read-only."""
-    eye = np.eye(n)
-    eye.flags.writeable = False
-    return eye

@@ -30,7 +30,6 @@ import numpy.typing as npt
 import osqp
 from scipy import sparse
 
-from haptics.dynamics import spd_solve
 from haptics.estimation.stiffness_ekf import (
     ContactGeometry,
     ekf_init,
@@ -287,6 +286,16 @@ class ContactEstimator:
         self.geometry: ContactGeometry | None = None
         self.state: EkfState | None = None
         self.material: Material | None = None
+        self._warm_kernels()
+
+    def _warm_kernels(self) -> None:
+        """Runs one EKF step at home (numba compiles its kernels, or loads them from its disk
+        cache, on a first call), so that no tick waits for a compile."""
+        r = self.robot
+        q, zeros = r.home_q_rad.copy(), np.zeros(r.nq)
+        anywhere = ContactGeometry(np.array([0.0, 0.0, 1.0]), np.zeros(3))
+        state = ekf_init(q, zeros, self.ekf_config)
+        ekf_step(state, r, self.data, zeros, q, zeros, anywhere, self.ekf_config, 1e-3)
 
     def update(
         self,
@@ -352,7 +361,9 @@ class ContactEstimator:
             impedance = impedance_force_n(lam_nn, k, self.ekf_config.delta, depth, rate)
         robot = self.robot
         Jv = dyn.J[:3]
-        dq_de = Jv.T @ spd_solve(Jv @ Jv.T + _DAMPING_3, s_n)  # J_v^+ n (into it)
+        # J_v^+ n (into it). LU, not Cholesky: the MPC's plans stay bit for bit what they were
+        # (once in four ticks, the ~2 us a Cholesky solve would save are not worth that).
+        dq_de = Jv.T @ np.linalg.solve(Jv @ Jv.T + _DAMPING_3, s_n)
         joints = JointLimits(
             dyn.q,
             robot.q_lower_rad,

@@ -25,13 +25,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
 from haptics.dynamics import SlaveDynamics, spd_solve
-from haptics.estimation.sensorless import symmetric_from_upper
 from scene.robots import RobotModel
 from teleop.config import HybridForceConfig
 from teleop.control.force_laws import LawInput, LawState, MpcSolver, effective_stiffness, gape_step
@@ -51,6 +51,22 @@ def _cross(a: npt.NDArray[np.float64], b: npt.NDArray[np.float64]) -> npt.NDArra
     a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
     b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
+@lru_cache(maxsize=8)
+def _upper_mask(n: int) -> npt.NDArray[np.bool_]:
+    """(n, n) True on and above the diagonal (read-only: the cache shares it)."""
+    mask = np.triu(np.ones((n, n), dtype=bool))
+    mask.flags.writeable = False
+    return mask
+
+
+def _symmetric_from_upper(upper: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """The full symmetric matrix whose upper triangle `upper` holds (pinocchio fills M so).
+
+    The same numbers as `np.triu(U) + np.triu(U, 1).T` in one call instead of seven (~20 us).
+    """
+    return np.where(_upper_mask(upper.shape[0]), upper, upper.T)
 
 
 def check_hybrid(config: HybridForceConfig, dt_s: float) -> None:
@@ -391,7 +407,7 @@ def joint_position_control(
     """
     w = 2.0 * math.pi * config.joint_bandwidth_hz
     acc = w * w * (q_d - dyn.q) - 2.0 * config.joint_damping_ratio * w * dyn.qd
-    M = symmetric_from_upper(dyn.M_upper)
+    M = _symmetric_from_upper(dyn.M_upper)
     if config.joint_min_inertia_kg_m2:  # adding 0 would change nothing
         M[np.diag_indices_from(M)] += config.joint_min_inertia_kg_m2
     tau_task = M @ acc + (dyn.nle - dyn.gravity)
