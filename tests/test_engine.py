@@ -34,7 +34,7 @@ from teleop.engine import (
 )
 from teleop.engine.commands import Fault, Ready, Rebuilt, Recorded, Rejected
 from teleop.engine.loop import EngineLoop
-from teleop.engine.mpc_worker import AsyncMpc
+from teleop.engine.mpc_worker import AsyncMpc, MpcWorker, PipeBackend, ThreadBackend
 from teleop.engine.schema import (
     COLUMNS,
     DEFAULT_ROW,
@@ -143,12 +143,24 @@ def test_the_seqlock_reader_skips_a_frame_left_mid_write_and_never_raises() -> N
 class _Loop:
     """An `EngineLoop` on a `ManualClock` with an in-process pipe: the test is the UI."""
 
-    def __init__(self, config: Config, tmp: Path, engine: EngineConfig = NO_WORKER) -> None:
+    def __init__(
+        self,
+        config: Config,
+        tmp: Path,
+        engine: EngineConfig = NO_WORKER,
+        mpc_conn: object = None,
+    ) -> None:
         self.ui, engine_end = mp.Pipe()
         self.buf = np.zeros(SNAPSHOT_SIZE)
         self.clock = ManualClock()
         self.loop = EngineLoop(
-            engine_end, SeqlockWriter(self.buf), config, engine, str(tmp), clock=self.clock
+            engine_end,
+            SeqlockWriter(self.buf),
+            config,
+            engine,
+            str(tmp),
+            clock=self.clock,
+            mpc_conn=mpc_conn,
         )
         self.loop.start()
         self.replies: list[object] = []
@@ -300,6 +312,7 @@ class _MpcRun:
     """What a pressing run with the MPC saw, tick by tick."""
 
     loop: _Loop
+    worker: MpcWorker
     compared: int = 0  # ticks whose shared array was checked against the dataclass path
     mismatches: list[tuple[int, list[str]]] = field(default_factory=list)
     covered: set[str] = field(default_factory=set)  # fields off their default in some tick
@@ -307,21 +320,19 @@ class _MpcRun:
 
 @pytest.fixture(scope="module")
 def mpc_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[_MpcRun]:
-    """600 ticks of 000's MPC on the EKF, pressing the block, on a manual clock; each tick's
-    shared array is held to `pack` of the typed snapshot (`EngineLoop._engine_snapshot`)."""
-    loop = _Loop(MPC_CONFIG, tmp_path_factory.mktemp("mpc"))
+    """600 ticks of 000's MPC on the EKF, pressing the block, on a manual clock, with the MPC
+    worker process the engine uses; each tick's shared array is held to `pack` of the typed
+    snapshot (`EngineLoop._engine_snapshot`)."""
+    worker = MpcWorker()
+    loop = _Loop(MPC_CONFIG, tmp_path_factory.mktemp("mpc"), mpc_conn=worker.engine_end)
     engine_loop = loop.loop
     write = engine_loop._write_snapshot
-    run = _MpcRun(loop)
+    run = _MpcRun(loop, worker)
 
     def checked(s: object) -> None:
-        worker = engine_loop.mpc_worker
-        solves = -1 if worker is None else worker.solves
         expected = np.zeros(SNAPSHOT_SIZE)
         pack(engine_loop._engine_snapshot(s), expected)  # type: ignore[arg-type]
         write(s)  # type: ignore[arg-type]
-        if worker is not None and worker.solves != solves:
-            return  # a plan landed between the two writes: its age differs, as it should
         run.compared += 1
         got = loop.buf
         same = (got == expected) | (np.isnan(got) & np.isnan(expected))
@@ -335,15 +346,23 @@ def mpc_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[_MpcRun]:
             run.mismatches.append((int(got[LAYOUT["step"][0]]), names))
 
     engine_loop._write_snapshot = checked  # type: ignore[method-assign]
-    loop.run(600, _every(50, _press(loop)))
+    press = _every(50, _press(loop))
+    loop.run(600, press)
+    mpc = engine_loop.mpc_worker
+    assert mpc is not None
+    while mpc.solves == 0:  # the process's pace is not the manual clock's: wait for a plan
+        assert worker.engine_end.poll(HANG_S), "the MPC process never answered"
+        loop.run(4, press)  # a period: the tick takes it
+    loop.run(100, press)
     yield run
     loop.loop.close()
+    worker.stop()
 
 
 def test_the_direct_writer_fills_the_shared_array_as_pack_does(mpc_run: _MpcRun) -> None:
     """The tick writes its snapshot straight into the shared array; for every tick of a
     pressing run it is the array `pack` makes of the typed snapshot, bit for bit."""
-    assert mpc_run.compared >= 500
+    assert mpc_run.compared >= 700
     assert not mpc_run.mismatches, mpc_run.mismatches[:5]
     # The run reached what a tick writes: contact, friction, the estimates, the MPC, the stats.
     for name in (
@@ -373,16 +392,17 @@ def test_the_engine_solves_the_mpc_off_the_tick_and_publishes_the_plans_age(
     mpc_run: _MpcRun,
 ) -> None:
     loop = mpc_run.loop
-    worker = loop.loop.mpc_worker
-    assert isinstance(worker, AsyncMpc) and worker.alive
+    mpc = loop.loop.mpc_worker
+    assert isinstance(mpc, AsyncMpc) and isinstance(mpc.backend, PipeBackend) and mpc.alive
     estimator = loop.loop.session.contact_estimator
-    assert estimator is not None and estimator.mpc is worker  # the session's solver, swapped
-    assert worker.posed > 0 and worker.wait_for_solves(1, HANG_S)
+    assert estimator is not None and estimator.mpc is mpc  # the session's solver, swapped
+    assert mpc.posed > 0 and mpc.solves > 0  # the fixture waited for the process's plans
     loop.run(1)
     snap = loop.snap()
-    assert 1 <= snap.mpc_solves <= worker.solves
-    # The age is on the engine's (manual) clock: since the problem was posed, within the run.
-    assert 0.0 <= snap.mpc_plan_age_ms <= 1e-6 * loop.clock.now_ns()
+    assert snap.mpc_solves == mpc.solves >= 1
+    # On the engine's (manual) clock: since the plan's problem was posed, 1 ms a tick.
+    assert snap.mpc_plan_age_ms == mpc.plan_age_ms()
+    assert mpc.plan is not None and 0.0 < snap.mpc_plan_age_ms <= 1e-6 * loop.clock.now_ns()
     assert snap.stiffness_n_per_m > 0
 
 
@@ -390,8 +410,9 @@ def test_a_rebuild_stops_the_old_mpc_worker_and_close_leaves_no_thread(tmp_path:
     others = set(_mpc_threads())  # other loops' workers (the module's fixture)
     loop = _Loop(MPC_CONFIG, tmp_path)
     try:
-        first = loop.loop.mpc_worker
-        assert isinstance(first, AsyncMpc) and first.alive
+        first = loop.loop.mpc_worker  # no worker process given: a thread
+        assert isinstance(first, AsyncMpc) and isinstance(first.backend, ThreadBackend)
+        assert first.alive
         loop.run(1, lambda k: Reset())
         second = loop.loop.mpc_worker
         assert isinstance(second, AsyncMpc) and second is not first

@@ -1,9 +1,10 @@
 """000's MPC off the tick (teleop.engine.mpc_worker): the latest finished plan, its age, the
-speed bound on stale plans, the worker's lifecycle, and the headless session left synchronous.
+speed bound on stale plans, the thread and process workers' lifecycles, and the headless
+session left synchronous.
 
-The worker is a real thread; the tests never wait on wall-clock speed: a stub solver solves only
-when the test lets it (a semaphore), ages are read on a fake clock, and the waits' timeouts only
-bound a hang.
+The workers are a real thread and a real process; the tests never wait on wall-clock speed: a
+stub solver solves only when the test lets it (a semaphore), ages are read on a fake clock, and
+the waits' timeouts only bound a hang.
 """
 
 from __future__ import annotations
@@ -18,7 +19,18 @@ import pytest
 from teleop.config import Config
 from teleop.config_io import apply_overrides
 from teleop.control.force_laws import JointLimits, MpcConfig, MpcSolver
-from teleop.engine.mpc_worker import AsyncMpc, MpcPlan, apply_plan
+from teleop.engine.mpc_worker import (
+    AsyncMpc,
+    MpcPlan,
+    MpcProblem,
+    MpcWorker,
+    PipeBackend,
+    ThreadBackend,
+    apply_plan,
+    decode_problem,
+    encode_problem,
+    thread_mpc,
+)
 
 HANG_S = 30.0  # a bound against a hang, never a timing check
 PERIOD_S = 0.004
@@ -74,10 +86,22 @@ def _pose(mpc: AsyncMpc, e0: float, force_n: float = 10.0) -> float:
     return mpc.solve(e0, force_n, 5e4, 20.0, PERIOD_S, None)
 
 
+def _land(mpc: AsyncMpc) -> None:
+    """Waits for the thread's next plan and lets the tick take it."""
+    assert isinstance(mpc.backend, ThreadBackend)
+    assert mpc.backend.wait_for_plan(HANG_S)
+    mpc.poll()
+
+
+def _joints(value: float = 0.0) -> JointLimits:
+    q = np.full(7, value)
+    return JointLimits(q, q - 1, q + 1, q + 0.1, q + 2, q + 3, q + 0.5, q + 80)
+
+
 @pytest.fixture
 def gated() -> Iterator[tuple[AsyncMpc, _Gate, _Clock]]:
     gate, clock = _Gate(), _Clock()
-    mpc = AsyncMpc(MpcConfig(), clock, solver=gate)
+    mpc = thread_mpc(MpcConfig(), clock, gate)
     yield mpc, gate, clock
     gate.go.release(100)  # whatever it waits on, let it go
     mpc.close()
@@ -91,7 +115,7 @@ def test_the_tick_gets_the_latest_finished_plan_and_its_age_grows_until_the_next
     assert _pose(mpc, 1e-3) == 1e-3
     assert math.isnan(mpc.plan_age_ms()) and mpc.plan_age_periods() == -1
     gate.step()  # the first problem solved
-    assert mpc.wait_for_solves(1, HANG_S)
+    _land(mpc)
     assert mpc.plan == MpcPlan(1e-3 + 0.5 * STEP_M, 1, 0)
     clock.ns += 4_000_000
     assert mpc.plan_age_ms() == 4.0
@@ -106,12 +130,13 @@ def test_the_tick_gets_the_latest_finished_plan_and_its_age_grows_until_the_next
         assert mpc.plan_age_ms() == 4.0 * k and mpc.plan_age_periods() == k
     assert mpc.solves == 1 and mpc.posed == 5
     gate.go.release()  # the second problem (posed at 4 ms) done
-    assert mpc.wait_for_solves(2, HANG_S)
+    _land(mpc)
     assert mpc.plan is not None and mpc.plan.index == 2 and mpc.plan.posed_ns == 4_000_000
     # The worker takes the latest problem posed: the third and fourth were superseded.
     gate.step()
-    assert mpc.wait_for_solves(3, HANG_S)
+    _land(mpc)
     assert mpc.plan is not None and mpc.plan.index == 5 and mpc.superseded == 2
+    assert mpc.solves == 3
     assert [e0 for e0, _ in gate.seen] == [1e-3, 1e-3 + 0.25 * STEP_M, 1e-3]
 
 
@@ -125,46 +150,90 @@ def test_a_stale_plan_never_moves_the_demand_faster_than_the_mpcs_bound() -> Non
     assert apply_plan(None, 1e-3, 30.0, 20.0, STEP_M) == 1e-3 - STEP_M
 
 
-def test_the_worker_reads_its_own_copy_of_the_problem(
+def test_the_thread_reads_its_own_copy_of_the_problem(
     gated: tuple[AsyncMpc, _Gate, _Clock],
 ) -> None:
     """The session may reuse its arrays next tick; the worker solves what was posed."""
     mpc, gate, _ = gated
-    q = np.zeros(7)
-    joints = JointLimits(q, q - 1, q + 1, q + 0.1, q + 2, q, q + 0.5, q + 80)
+    joints = _joints()
     mpc.solve(1e-3, 10.0, 5e4, 20.0, PERIOD_S, joints)
-    q[:] = 9.0  # overwritten in place after the call
+    joints.q_rad[:] = 9.0  # overwritten in place after the call
     gate.step()
-    assert mpc.wait_for_solves(1, HANG_S)
+    _land(mpc)
     seen = gate.seen[0][1]
-    assert seen is not None and not np.shares_memory(seen.q_rad, q)
+    assert seen is not None and not np.shares_memory(seen.q_rad, joints.q_rad)
     np.testing.assert_array_equal(seen.q_rad, np.zeros(7))
     np.testing.assert_array_equal(seen.tau_max_nm, np.full(7, 80.0))
 
 
-def test_the_worker_solves_as_the_synchronous_solver_does() -> None:
-    args = (0.0, 10.0, 5e4, 20.0, PERIOD_S, None)
-    mpc = AsyncMpc(MpcConfig())
-    try:
-        mpc.solve(*args)
-        assert mpc.wait_for_solves(1, HANG_S)
-        assert mpc.plan is not None
-        assert mpc.plan.depth_m == MpcSolver(MpcConfig()).solve(*args)
-        assert mpc.failures == 0
-    finally:
-        mpc.close()
+def test_a_problem_travels_to_the_process_bit_for_bit() -> None:
+    problem = MpcProblem(7, 123_456_789_012, 1e-3 / 3, 12.5, 4.2e4, 20.0, PERIOD_S, _joints(0.1))
+    session, back = decode_problem(encode_problem(3, problem))
+    assert session == 3 and back.joints is not None and problem.joints is not None
+    assert (back.index, back.posed_ns, back.e0, back.force_n, back.k_eff) == (
+        7,
+        123_456_789_012,
+        1e-3 / 3,
+        12.5,
+        4.2e4,
+    )
+    for name in ("q_rad", "q_min_rad", "dq_de", "tau_gravity_nm", "tau_max_nm"):
+        np.testing.assert_array_equal(getattr(back.joints, name), getattr(problem.joints, name))
+    _, bare = decode_problem(encode_problem(3, MpcProblem(1, 0, 0.0, 0.0, 1.0, 1.0, 1.0, None)))
+    assert bare.joints is None
 
 
-def test_a_closed_worker_leaves_no_thread_and_refuses_more_problems() -> None:
+@pytest.fixture
+def process() -> Iterator[MpcWorker]:
+    worker = MpcWorker()
+    yield worker
+    worker.stop()
+    assert not worker.process.is_alive()
+
+
+def _answer(backend: PipeBackend) -> MpcPlan:
+    """Waits for the process's next answer for this session."""
+    while True:
+        assert backend.conn.poll(HANG_S), "the worker process never answered"
+        plan, _ = backend.take()
+        if plan is not None:
+            return plan
+
+
+def test_the_process_solves_as_the_synchronous_solver_does_one_problem_at_a_time(
+    process: MpcWorker,
+) -> None:
+    config = MpcConfig()
+    backend = PipeBackend(process.engine_end, 1, config)
+    args = (0.0, 10.0, 5e4, 20.0, PERIOD_S, _joints())
+    backend.post(MpcProblem(1, 0, *args))
+    # Posted while the first is in flight: they wait here, the latest replacing the other,
+    # so the pipe never fills whatever the worker's pace.
+    backend.post(MpcProblem(2, 4, *args))
+    backend.post(MpcProblem(3, 8, 1e-4, *args[1:]))
+    assert backend.superseded == 1
+    first = _answer(backend)  # and the third goes out
+    assert first == MpcPlan(MpcSolver(config).solve(*args), 1, 0)
+    assert _answer(backend).index == 3
+    # A new session (a rebuilt engine session): a fresh solver; the old session's answers
+    # are dropped.
+    backend.post(MpcProblem(4, 12, *args))
+    fresh = PipeBackend(process.engine_end, 2, config)
+    fresh.post(MpcProblem(1, 16, *args))
+    plan = _answer(fresh)
+    assert plan.index == 1 and plan.posed_ns == 16 and plan.depth_m == first.depth_m
+
+
+def test_a_closed_thread_leaves_no_thread_and_refuses_more_problems() -> None:
     gate = _Gate()
-    mpc = AsyncMpc(MpcConfig(), _Clock(), solver=gate)
+    mpc = thread_mpc(MpcConfig(), _Clock(), gate)
     _pose(mpc, 0.0)
     gate.step()
-    assert mpc.wait_for_solves(1, HANG_S)
+    _land(mpc)
     _pose(mpc, 0.0)  # a solve in progress when it is closed: it finishes, then the thread ends
-    assert gate.started.acquire(timeout=HANG_S)
+    gate.in_solve()
     gate.go.release()
-    mpc.close(timeout_s=HANG_S)
+    mpc.close()
     assert not mpc.alive
     assert not [t for t in threading.enumerate() if t.name == "telehaptics-mpc"]
     with pytest.raises(RuntimeError, match="closed"):
@@ -176,13 +245,12 @@ def test_a_failing_solver_is_reported_to_the_tick() -> None:
         def solve(self, *args: object) -> float:
             raise ValueError("no workspace")
 
-    mpc = AsyncMpc(MpcConfig(), _Clock(), solver=Broken())
+    mpc = thread_mpc(MpcConfig(), _Clock(), Broken())
     try:
         _pose(mpc, 0.0)
-        assert mpc.wait_for_solves(1, HANG_S)  # returns on the error
-        with pytest.raises(RuntimeError, match="MPC worker failed") as err:
+        assert isinstance(mpc.backend, ThreadBackend) and mpc.backend.wait_for_plan(HANG_S)
+        with pytest.raises(RuntimeError, match=r"(?s)MPC worker failed.*no workspace"):
             _pose(mpc, 0.0)
-        assert isinstance(err.value.__cause__, ValueError)
     finally:
         mpc.close()
     assert not mpc.alive

@@ -37,7 +37,7 @@ def run_ui_bench(
     seconds: float = 10.0,
     fifo: bool = True,
     session: str = "default",
-    mpc_worker: bool = True,
+    mpc_worker: str = "process",
 ) -> dict[str, Any]:
     """Drags the target with real mouse events at 20 Hz for `seconds` and measures.
 
@@ -47,8 +47,8 @@ def run_ui_bench(
         fifo: ask for SCHED_FIFO in the engine.
         session: a key of `teleop.bench.loop.SESSION_PRESETS`; "full" runs 000's MPC, and the
             drag (and the window) starts once the MPC solves, after the approach to the block.
-        mpc_worker: solve the MPC off the tick (`EngineConfig.mpc_worker`; False: in the tick,
-            the baseline).
+        mpc_worker: where the MPC solves (`EngineConfig.mpc_worker`: "process", "thread", or
+            "off": in the tick, the baseline).
 
     Returns:
         {"engine": {"rate_hz", "period_error_us": {"p50", "p99", "max"}, "late_share",
@@ -158,7 +158,7 @@ def ui_table(r: dict[str, Any]) -> str:
     ]
     if "mpc" in r:
         m = r["mpc"]
-        where = "off the tick (worker thread)" if m["worker"] else "in the tick"
+        where = {"off": "in the tick"}.get(m["worker"], f"off the tick (worker {m['worker']})")
         lines.append(
             f"  MPC {where}: {m['solves']} solves; plan age p50 {m['plan_age_ms']['p50']:.1f} ms, "
             f"max {m['plan_age_ms']['max']:.1f} ms"

@@ -39,6 +39,7 @@ from teleop.engine.commands import (
     SwitchRobot,
 )
 from teleop.engine.loop import EngineConfig, engine_main
+from teleop.engine.mpc_worker import WORKER_PRIORITY, MpcWorker
 from teleop.engine.scan_worker import ScanWorker
 from teleop.engine.schema import SNAPSHOT_SIZE, EngineSnapshot, unpack
 from teleop.engine.seqlock import SeqlockReader
@@ -86,6 +87,10 @@ class Engine:
         # the two talk over their own pipe.
         self._scan_folder = tempfile.TemporaryDirectory(prefix="telehaptics-scans-")
         self.scan_worker = ScanWorker(self._scan_folder.name) if engine.scan_worker else None
+        # 000's MPC solves beside the engine too (idle unless the "mpc" force law is on), just
+        # below the engine's real-time priority when the engine has one.
+        priority = WORKER_PRIORITY if engine.realtime_priority else None
+        self.mpc_worker = MpcWorker(priority) if engine.mpc_worker == "process" else None
         ctx = mp.get_context("spawn")  # a clean interpreter: no UI threads or locks inherited
         self._conn, child = ctx.Pipe()
         self.process = ctx.Process(
@@ -97,6 +102,7 @@ class Engine:
                 asdict(engine),
                 self._scan_folder.name,
                 None if self.scan_worker is None else self.scan_worker.engine_end,
+                None if self.mpc_worker is None else self.mpc_worker.engine_end,
             ),
             name="telehaptics-engine",
             daemon=True,
@@ -105,6 +111,8 @@ class Engine:
         child.close()
         if self.scan_worker is not None:
             self.scan_worker.release_engine_end()
+        if self.mpc_worker is not None:
+            self.mpc_worker.release_engine_end()
         self.error: str | None = None
         self.robot = config.robot.name
         self.scheduler = "?"
@@ -262,6 +270,8 @@ class Engine:
                 self.process.join(timeout_s)
         if self.scan_worker is not None:
             self.scan_worker.stop(timeout_s)  # it exits once the engine's end has closed
+        if self.mpc_worker is not None:
+            self.mpc_worker.stop(timeout_s)  # likewise
         self._scan_folder.cleanup()
         if self._shm is not None:
             # The reader's array views the shared block: swap in private arrays before closing.

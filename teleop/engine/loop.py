@@ -14,16 +14,15 @@ A watchdog holds the slave (and fades the feedback) when no operator target has 
 drops and keeps rolling period statistics, published with every snapshot.
 
 With the "mpc" force law the loop swaps the session's synchronous MPC solver for a worker
-thread (`teleop.engine.mpc_worker`): the tick applies the latest finished plan and publishes
-its age. Each tick writes its snapshot straight into the shared array (`_write_snapshot`); the
-typed `EngineSnapshot` is what the UI reads back.
+(`teleop.engine.mpc_worker`: a process beside the engine, or a thread): the tick applies the
+latest finished plan and publishes its age. Each tick writes its snapshot straight into the
+shared array (`_write_snapshot`); the typed `EngineSnapshot` is what the UI reads back.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
-import sys
 import time
 import traceback
 from collections import deque
@@ -61,7 +60,7 @@ from teleop.engine.commands import (
     Target,
     command_name,
 )
-from teleop.engine.mpc_worker import SWITCH_INTERVAL_S, AsyncMpc
+from teleop.engine.mpc_worker import AsyncMpc, PipeBackend, ThreadBackend
 from teleop.engine.scan_worker import load_reconstruction, save_reconstruction, scan_request
 from teleop.engine.schema import (
     CHOICE_INDEX,
@@ -89,6 +88,7 @@ from teleop.runtime import (
 from teleop.session import Session, StepSnapshot
 
 STATS_EVERY = 50  # ticks between refreshes of the published statistics
+MPC_WORKERS: tuple[str, ...] = ("process", "thread", "off")  # EngineConfig.mpc_worker
 
 
 @dataclass(frozen=True)
@@ -101,15 +101,26 @@ class EngineConfig:
         realtime_priority: ask for SCHED_FIFO (falls back, noting it, when refused).
         scan_worker: start the scan worker process (the Scan button, rescans when the scene
             changes, the point cloud in the page).
-        mpc_worker: with the "mpc" force law, solve 000's MPC in a worker thread instead of
-            in the tick (False: in the tick, as headless runs do; while recording it always is).
+        mpc_worker: where 000's MPC solves with the "mpc" force law: "process" (a worker
+            process beside the engine, started by the UI side; an `EngineLoop` given no pipe to
+            one, as in-process tests, uses a thread), "thread" (in the engine process) or "off"
+            (in the tick, as headless runs do). While recording it is always in the tick.
+
+    Raises:
+        ValueError: an unknown `mpc_worker`.
     """
 
     watchdog_s: float = 0.2
     stats_window: int = 2000
     realtime_priority: bool = True
     scan_worker: bool = True
-    mpc_worker: bool = True
+    mpc_worker: str = "process"
+
+    def __post_init__(self) -> None:
+        if self.mpc_worker not in MPC_WORKERS:
+            raise ValueError(
+                f"engine: mpc_worker={self.mpc_worker!r}; use one of {', '.join(MPC_WORKERS)}"
+            )
 
 
 class _RollingStats:
@@ -170,6 +181,7 @@ def engine_main(
     engine_data: dict[str, Any],
     scan_folder: str,
     scan_conn: Any = None,
+    mpc_conn: Any = None,
 ) -> None:
     """The engine process: build a session, then tick it on the deadline grid until told to stop."""
     shm = shared_memory.SharedMemory(name=shm_name)
@@ -178,10 +190,10 @@ def engine_main(
         engine = EngineConfig(**engine_data)
         config = config_from_dict(config_data)
         scheduler = request_realtime_priority() if engine.realtime_priority else "other"
-        # The tick waits for the GIL after its sleep; an MPC worker building its QP then holds
-        # it, by default for up to 5 ms (see teleop.engine.mpc_worker).
-        sys.setswitchinterval(SWITCH_INTERVAL_S)
-        EngineLoop(conn, SeqlockWriter(buf), config, engine, scan_folder, scan_conn).run(scheduler)
+        loop = EngineLoop(
+            conn, SeqlockWriter(buf), config, engine, scan_folder, scan_conn, mpc_conn=mpc_conn
+        )
+        loop.run(scheduler)
     except Exception:  # report every failure to the UI instead of dying silently
         with contextlib.suppress(OSError, BrokenPipeError):
             conn.send(Failed(traceback.format_exc()))
@@ -206,6 +218,8 @@ class EngineLoop:
         scan_conn: the scan worker's pipe (None: no worker, the Scan command is refused).
         clock: the loop's time source (default the host's monotonic clock, with the runtime's
             spin); the grid, the watchdog, the stall detector and the statistics read it.
+        mpc_conn: the MPC worker process's pipe (`teleop.engine.mpc_worker.MpcWorker`; None:
+            with `mpc_worker="process"` the MPC solves in a thread instead).
     """
 
     def __init__(
@@ -217,8 +231,11 @@ class EngineLoop:
         scan_folder: str,
         scan_conn: Any = None,
         clock: Clock | None = None,
+        mpc_conn: Any = None,
     ) -> None:
         self.conn, self.writer, self.engine, self.scan_conn = conn, writer, engine, scan_conn
+        self.mpc_conn = mpc_conn
+        self.mpc_sessions = 0  # sessions the MPC worker served (the process drops stale plans)
         runtime = config.teleop.runtime
         self.clock: Clock = clock or MonotonicClock(spin_ns=round(runtime.spin_s * 1e9))
         self.scan_folder = Path(scan_folder)
@@ -297,13 +314,21 @@ class EngineLoop:
         self._close_mpc()  # one worker, for this session
         estimator = self.session.contact_estimator
         if (
-            not self.engine.mpc_worker
+            self.engine.mpc_worker == "off"
             or self.recorder is not None
             or estimator is None
             or self.config.teleop.controller.hybrid.force_law != "mpc"
         ):
             return
-        self.mpc_worker = AsyncMpc(estimator.mpc.config, self.clock.now_ns)
+        mpc_config = estimator.mpc.config
+        self.mpc_sessions += 1
+        if self.engine.mpc_worker == "process" and self.mpc_conn is not None:
+            backend: PipeBackend | ThreadBackend = PipeBackend(
+                self.mpc_conn, self.mpc_sessions, mpc_config
+            )
+        else:
+            backend = ThreadBackend(MpcSolver(mpc_config))
+        self.mpc_worker = AsyncMpc(mpc_config, backend, self.clock.now_ns)
         # The hybrid controller only calls `solve` (the same signature): duck-typed in its place.
         estimator.mpc = cast(MpcSolver, self.mpc_worker)
 
