@@ -236,7 +236,7 @@ def estimate_external_force(
     """
     qd = dyn.qd if qd_start_rad_s is None else qd_start_rad_s
     tau_f = joint_friction_nm(qd, dyn.gravity, friction, sign_eps_rad_s)  # eq 4, identified
-    raw = _unfiltered_external_torque(
+    tau_ext, wrench = _external_wrench(
         qd,
         qd_next_rad_s,
         dt_s,
@@ -247,15 +247,15 @@ def estimate_external_force(
         drive.torque_constant_nm_per_a,
         drive.gear_ratio,
         drive.rotor_inertia_kg_m2,
+        state.tau_ext_filtered,
+        alpha,
+        dyn.JbarT,
     )
-    previous = state.tau_ext_filtered
-    tau_ext = raw if previous.size == 0 else previous + alpha * (raw - previous)
-    wrench = dyn.JbarT @ tau_ext  # eq 8
     return EstimatorState(qd_next_rad_s.copy(), tau_ext), ForceEstimate(tau_ext, wrench[:3], wrench)
 
 
 @kernel
-def _unfiltered_external_torque(
+def _external_wrench(
     qd: npt.NDArray[np.float64],
     qd_next: npt.NDArray[np.float64],
     dt: float,
@@ -266,12 +266,18 @@ def _unfiltered_external_torque(
     K_t: npt.NDArray[np.float64],
     n: npt.NDArray[np.float64],
     J_m: npt.NDArray[np.float64],
-) -> npt.NDArray[np.float64]:
-    """001 eq 1-3 with the friction tau_f: tau_d + tau_f - tau_s, qdd from the two velocities."""
+    previous: npt.NDArray[np.float64],
+    alpha: float,
+    JbarT: npt.NDArray[np.float64],
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """001 eq 1-3 and 8 with the friction tau_f: (tau_ext low-passed from `previous` (empty on
+    the first tick), (J^T)^# tau_ext), qdd from the two velocities."""
     qdd = (qd_next - qd) / dt
     M = np.triu(M_upper) + np.triu(M_upper, 1).T
     tau_d = M @ qdd + nle  # eq 3
-    return tau_d + tau_f - _output_torque(current, qdd, K_t, n, J_m)  # eq 1, with eq 2
+    raw = tau_d + tau_f - _output_torque(current, qdd, K_t, n, J_m)  # eq 1, with eq 2
+    tau_ext = raw if previous.shape[0] == 0 else previous + alpha * (raw - previous)
+    return tau_ext, JbarT @ tau_ext  # eq 8
 
 
 def drive_models(
@@ -367,8 +373,9 @@ class DriveSimulation:
         motor_current_a(zeros, zeros, self.drive)
         d = self.id_drive
         K_t, n, J_m = d.torque_constant_nm_per_a, d.gear_ratio, d.rotor_inertia_kg_m2
-        _unfiltered_external_torque(
-            zeros, zeros, self.dt_s, np.eye(nq), zeros, zeros, zeros, K_t, n, J_m
+        M, JbarT = np.eye(nq), np.zeros((6, nq))
+        _external_wrench(
+            zeros, zeros, self.dt_s, M, zeros, zeros, zeros, K_t, n, J_m, zeros, 0.5, JbarT
         )
 
     def link_torque(

@@ -118,21 +118,31 @@ def _contact_linearisation(
     return Jn, f, np.concatenate((-dfdd * Jn, dfdv * Jn, np.array([dfdk])))
 
 
-def _predict(
+_DynamicsTerms = tuple[
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+]
+
+
+def _dynamics_terms(
     robot: RobotModel,
     data: pin.Data,
     x: npt.NDArray[np.float64],
     tau: npt.NDArray[np.float64],
     contact: ContactGeometry,
     delta: float,
-    h: float,
-) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """000 eq 1-4 from X = [q, qd, k]: (X_+, G = d(qdd)/dX (nq, 2 nq + 1))."""
+) -> _DynamicsTerms:
+    """What pinocchio gives at X = [q, qd, k] under tau and the contact's torque: (qdd, dqdd/dq,
+    dqdd/dqd, M^-1 (upper triangle, as pinocchio fills it), Jn, df_c/dX)."""
     n = robot.nq
     q, qd = x[:n], x[n : 2 * n]
     Jn, f, df_dx = _contact_terms(robot, data, q, qd, float(x[-1]), contact, delta)
     pin.computeABADerivatives(robot.model, data, q, qd, tau + Jn * f)
-    return _semi_implicit(x, data.ddq, data.ddq_dq, data.ddq_dv, data.Minv, Jn, df_dx, h)
+    return data.ddq, data.ddq_dq, data.ddq_dv, data.Minv, Jn, df_dx
 
 
 @kernel
@@ -146,8 +156,8 @@ def _semi_implicit(
     df_dx: npt.NDArray[np.float64],
     h: float,
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """`_predict` from ABA's qdd, its derivatives and M^-1 (upper triangle, as pinocchio
-    fills it) at X, with the contact's Jn and df_c/dX."""
+    """000 eq 1-4 from X = [q, qd, k] and its `_dynamics_terms`: (X_+, G = d(qdd)/dX
+    (nq, 2 nq + 1))."""
     n = ddq.shape[0]
     # The rigid-body part is ABA's; the contact torque Jn f_c adds M^-1 d(Jn f_c)/dX.
     Minv = np.triu(Minv_upper) + np.triu(Minv_upper, 1).T
@@ -186,7 +196,7 @@ def semi_implicit_step(
     h: float,
 ) -> npt.NDArray[np.float64]:
     """000 eq 1-4: X_+ = f(X, tau) for X = [q, qd, k] (2 nq + 1,)."""
-    return _predict(robot, data, x, tau, contact, delta, h)[0]
+    return _semi_implicit(x, *_dynamics_terms(robot, data, x, tau, contact, delta), h)[0]
 
 
 def linearise(
@@ -204,7 +214,8 @@ def linearise(
          [h G_q,       I + h G_qd,     h G_k  ],
          [0,           0,              1      ]]   with G_y = d(qdd)/dy.
     """
-    return _transition(_predict(robot, data, x, tau, contact, delta, h)[1], h)
+    G = _semi_implicit(x, *_dynamics_terms(robot, data, x, tau, contact, delta), h)[1]
+    return _transition(G, h)
 
 
 @kernel
@@ -281,32 +292,43 @@ def ekf_step(
         The posterior at the tick's end.
     """
     n = robot.nq
-    prior, G = _predict(robot, data, state.mu, tau_applied, contact, config.delta, h)
+    mu = state.mu
     q_var, obs_var = _noise_variances(config, n)
-    walk = config.k_walk * max(float(state.mu[-1]), config.k_min_n_per_m)
-    P = _predicted_covariance(_transition(G, h), state.sigma, q_var, walk**2)
+    walk = config.k_walk * max(float(mu[-1]), config.k_min_n_per_m)
+    terms = _dynamics_terms(robot, data, mu, tau_applied, contact, config.delta)
+    prior, P = _predict(mu, state.sigma, *terms, h, q_var, walk**2)
     # The observation at the predicted state: q and the contact's joint torque (eq 7).
     Jn, f, df_dx = _contact_terms(
         robot, data, prior[:n], prior[n : 2 * n], float(prior[-1]), contact, config.delta
     )
-    mu, sigma = _update(prior, P, Jn, f, df_dx, q_meas, tau_ext_meas, obs_var)
-    mu[-1] = min(max(float(mu[-1]), config.k_min_n_per_m), config.k_max_n_per_m)
-    return EkfState(mu, sigma)
+    mu_new, sigma_new = _update(prior, P, Jn, f, df_dx, q_meas, tau_ext_meas, obs_var)
+    mu_new[-1] = min(max(float(mu_new[-1]), config.k_min_n_per_m), config.k_max_n_per_m)
+    return EkfState(mu_new, sigma_new)
 
 
 @kernel
-def _predicted_covariance(
-    A: npt.NDArray[np.float64],
+def _predict(
+    mu: npt.NDArray[np.float64],
     sigma: npt.NDArray[np.float64],
+    ddq: npt.NDArray[np.float64],
+    ddq_dq: npt.NDArray[np.float64],
+    ddq_dv: npt.NDArray[np.float64],
+    Minv_upper: npt.NDArray[np.float64],
+    Jn: npt.NDArray[np.float64],
+    df_dx: npt.NDArray[np.float64],
+    h: float,
     q_var: npt.NDArray[np.float64],
     walk_var: float,
-) -> npt.NDArray[np.float64]:
-    """A sigma A^T + Q, Q diagonal: q_var, with the stiffness's walk on its last entry."""
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """The EKF's prediction from mu's `_dynamics_terms`: (the prior's mean, A sigma A^T + Q),
+    Q diagonal: q_var, with the stiffness's walk on its last entry."""
+    prior, G = _semi_implicit(mu, ddq, ddq_dq, ddq_dv, Minv_upper, Jn, df_dx, h)
+    A = _transition(G, h)
     P = A @ sigma @ A.T
     for i in range(P.shape[0]):
         P[i, i] += q_var[i]
     P[-1, -1] += walk_var
-    return P
+    return prior, P
 
 
 @kernel
