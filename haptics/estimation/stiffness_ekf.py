@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 import numpy.typing as npt
@@ -291,18 +290,18 @@ def ekf_step(
     Returns:
         The posterior at the tick's end.
     """
-    n = robot.nq
+    n, c = robot.nq, config
     mu = state.mu
-    q_var, obs_var = _noise_variances(config, n)
-    walk = config.k_walk * max(float(mu[-1]), config.k_min_n_per_m)
-    terms = _dynamics_terms(robot, data, mu, tau_applied, contact, config.delta)
-    prior, P = _predict(mu, state.sigma, *terms, h, q_var, walk**2)
+    walk = c.k_walk * max(float(mu[-1]), c.k_min_n_per_m)
+    terms = _dynamics_terms(robot, data, mu, tau_applied, contact, c.delta)
+    prior, P = _predict(mu, state.sigma, *terms, h, c.q_std_rad**2, c.qd_std_rad_s**2, walk**2)
     # The observation at the predicted state: q and the contact's joint torque (eq 7).
     Jn, f, df_dx = _contact_terms(
-        robot, data, prior[:n], prior[n : 2 * n], float(prior[-1]), contact, config.delta
+        robot, data, prior[:n], prior[n : 2 * n], float(prior[-1]), contact, c.delta
     )
-    mu_new, sigma_new = _update(prior, P, Jn, f, df_dx, q_meas, tau_ext_meas, obs_var)
-    mu_new[-1] = min(max(float(mu_new[-1]), config.k_min_n_per_m), config.k_max_n_per_m)
+    obs_var = (c.obs_q_std_rad**2, c.obs_tau_std_nm**2)
+    mu_new, sigma_new = _update(prior, P, Jn, f, df_dx, q_meas, tau_ext_meas, *obs_var)
+    mu_new[-1] = min(max(float(mu_new[-1]), c.k_min_n_per_m), c.k_max_n_per_m)
     return EkfState(mu_new, sigma_new)
 
 
@@ -317,17 +316,20 @@ def _predict(
     Jn: npt.NDArray[np.float64],
     df_dx: npt.NDArray[np.float64],
     h: float,
-    q_var: npt.NDArray[np.float64],
-    walk_var: float,
+    q_var: float,
+    qd_var: float,
+    k_var: float,
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """The EKF's prediction from mu's `_dynamics_terms`: (the prior's mean, A sigma A^T + Q),
-    Q diagonal: q_var, with the stiffness's walk on its last entry."""
+    Q diagonal with these variances on q, qd and k."""
     prior, G = _semi_implicit(mu, ddq, ddq_dq, ddq_dv, Minv_upper, Jn, df_dx, h)
     A = _transition(G, h)
     P = A @ sigma @ A.T
-    for i in range(P.shape[0]):
-        P[i, i] += q_var[i]
-    P[-1, -1] += walk_var
+    n = ddq.shape[0]
+    for i in range(n):
+        P[i, i] += q_var
+        P[n + i, n + i] += qd_var
+    P[2 * n, 2 * n] += k_var
     return prior, P
 
 
@@ -340,11 +342,15 @@ def _update(
     df_dx: npt.NDArray[np.float64],
     q_meas: npt.NDArray[np.float64],
     tau_ext_meas: npt.NDArray[np.float64],
-    obs_var: npt.NDArray[np.float64],
+    q_obs_var: float,
+    tau_obs_var: float,
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """The EKF update with the observation h(X) = [q, Jn f_c] linearised at the prior: H is the
-    identity on q above the rank-one Jn (x) df_c/dX; R is diagonal (obs_var)."""
+    identity on q above the rank-one Jn (x) df_c/dX; R is diagonal with these variances."""
     n = Jn.shape[0]
+    obs_var = np.empty(2 * n)
+    obs_var[:n] = q_obs_var
+    obs_var[n:] = tau_obs_var
     H = np.zeros((2 * n, 2 * n + 1))
     for i in range(n):
         H[i, i] = 1.0
@@ -361,18 +367,3 @@ def _update(
     I_LH = np.eye(2 * n + 1) - L @ H
     # Joseph form (stays symmetric and PSD); R is diagonal, so L R L^T = (L * diag R) L^T.
     return mu, I_LH @ P @ I_LH.T + (L * obs_var) @ L.T
-
-
-@lru_cache(maxsize=8)
-def _noise_variances(
-    config: EkfConfig, n: int
-) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """(Q's diagonal less the stiffness walk (2 n + 1,), R's diagonal (2 n,)), read-only."""
-    q_var = np.concatenate(
-        [np.full(n, config.q_std_rad**2), np.full(n, config.qd_std_rad_s**2), [0.0]]
-    )
-    obs_var = np.concatenate(
-        [np.full(n, config.obs_q_std_rad**2), np.full(n, config.obs_tau_std_nm**2)]
-    )
-    q_var.flags.writeable = obs_var.flags.writeable = False
-    return q_var, obs_var

@@ -36,6 +36,7 @@ from haptics.estimation.stiffness_ekf import (
     ekf_step,
     impedance_force_n,
 )
+from haptics.jit import kernel
 
 if TYPE_CHECKING:
     from haptics.dynamics import SlaveDynamics
@@ -231,6 +232,21 @@ class LawState:
     e_m: float = 0.0
 
 
+@kernel
+def _sensor_readings(
+    J: npt.NDArray[np.float64],
+    force_world_n: npt.NDArray[np.float64],
+    q: npt.NDArray[np.float64],
+    noise: npt.NDArray[np.float64],
+    tau_std_nm: float,
+    q_std_rad: float,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """The simulated joint-torque sensor's J_v^T F and encoders' q, with `noise` (2 nq,)
+    standard normal (the torques' first) scaled by their SDs."""
+    n = q.shape[0]
+    return J[:3].T @ force_world_n + tau_std_nm * noise[:n], q + q_std_rad * noise[n:]
+
+
 def effective_stiffness(k_contact: float, k_loop: float) -> float:
     """The contact and the inner loop in series."""
     if not (k_contact > 0 and math.isfinite(k_contact)):
@@ -296,6 +312,7 @@ class ContactEstimator:
         anywhere = ContactGeometry(np.array([0.0, 0.0, 1.0]), np.zeros(3))
         state = ekf_init(q, zeros, self.ekf_config)
         ekf_step(state, r, self.data, zeros, q, zeros, anywhere, self.ekf_config, 1e-3)
+        _sensor_readings(np.zeros((6, r.nq)), np.zeros(3), q, np.zeros(2 * r.nq), 0.0, 0.0)
 
     def update(
         self,
@@ -318,12 +335,12 @@ class ContactEstimator:
         # The first contact set the geometry and the state; every later tick has a sensed record.
         assert sensed is not None and self.state is not None
         cfg = self.ekf_config
-        n = dyn.q.shape[0]
         # One draw for both sensors: the generator fills it in order, the torques' noise first,
         # so the numbers are those of two draws in that order.
-        noise = self.rng.standard_normal(2 * n)
-        tau_ext = dyn.J[:3].T @ sensed.force_world_n + cfg.obs_tau_std_nm * noise[:n]
-        q_meas = dyn.q + cfg.obs_q_std_rad * noise[n:]
+        noise = self.rng.standard_normal(2 * dyn.q.shape[0])
+        tau_ext, q_meas = _sensor_readings(
+            dyn.J, sensed.force_world_n, dyn.q, noise, cfg.obs_tau_std_nm, cfg.obs_q_std_rad
+        )
         self.state = ekf_step(
             self.state, self.robot, self.data, tau_prev, q_meas, tau_ext, self.geometry, cfg, dt_s
         )
