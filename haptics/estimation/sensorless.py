@@ -280,6 +280,27 @@ def _external_wrench(
     return tau_ext, JbarT @ tau_ext  # eq 8
 
 
+@kernel
+def _drive_readings(
+    tau_s: npt.NDArray[np.float64],
+    qd: npt.NDArray[np.float64],
+    qd_next: npt.NDArray[np.float64],
+    dt: float,
+    K_t: npt.NDArray[np.float64],
+    n: npt.NDArray[np.float64],
+    J_m: npt.NDArray[np.float64],
+    noise: npt.NDArray[np.float64],
+    current_std_a: float,
+    velocity_std_rad_s: float,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """The drives' sensors over a tick: (the currents eq 2 needs for tau_s at the tick's true
+    qdd, the end velocity), with `noise` (2 nq,) standard normal (the currents' first) scaled
+    by their SDs."""
+    nq = qd.shape[0]
+    current = _motor_current(tau_s, (qd_next - qd) / dt, K_t, n, J_m)
+    return current + current_std_a * noise[:nq], qd_next + velocity_std_rad_s * noise[nq:]
+
+
 def drive_models(
     config: SensorlessConfig, tau_max_nm: npt.NDArray[np.float64]
 ) -> tuple[DriveParams, FrictionParams, DriveParams, FrictionParams]:
@@ -370,9 +391,9 @@ class DriveSimulation:
         on a first call), so that no tick waits for a compile."""
         zeros, nq = np.zeros_like(self._tau_s), self._tau_s.shape[0]
         joint_friction_nm(zeros, zeros, self.friction, self.config.sign_eps_rad_s)
-        motor_current_a(zeros, zeros, self.drive)
-        d = self.id_drive
+        d = self.drive
         K_t, n, J_m = d.torque_constant_nm_per_a, d.gear_ratio, d.rotor_inertia_kg_m2
+        _drive_readings(zeros, zeros, zeros, self.dt_s, K_t, n, J_m, np.zeros(2 * nq), 0.0, 0.0)
         M, JbarT = np.eye(nq), np.zeros((6, nq))
         _external_wrench(
             zeros, zeros, self.dt_s, M, zeros, zeros, zeros, K_t, n, J_m, zeros, 0.5, JbarT
@@ -392,15 +413,22 @@ class DriveSimulation:
         """Measures the tick's currents and velocity (with noise) and estimates the force."""
         dyn = self._dyn
         assert dyn is not None, "link_torque runs first in a tick"
-        c, dt = self.config, self.dt_s
-        n = qd_next_rad_s.shape[0]
-        qdd_true = (qd_next_rad_s - dyn.qd) / dt
-        current = motor_current_a(self._tau_s, qdd_true, self.drive)
+        c, dt, d = self.config, self.dt_s, self.drive
         # One draw for both sensors: the generator fills it in order, the currents' noise
         # first, so the numbers are those of two draws in that order.
-        noise = self.rng.standard_normal(2 * n)
-        current = current + c.current_noise_a * noise[:n]
-        qd_meas = qd_next_rad_s + c.velocity_noise_rad_s * noise[n:]
+        noise = self.rng.standard_normal(2 * qd_next_rad_s.shape[0])
+        current, qd_meas = _drive_readings(
+            self._tau_s,
+            dyn.qd,
+            qd_next_rad_s,
+            dt,
+            d.torque_constant_nm_per_a,
+            d.gear_ratio,
+            d.rotor_inertia_kg_m2,
+            noise,
+            c.current_noise_a,
+            c.velocity_noise_rad_s,
+        )
         # The tick's start velocity is last tick's measurement (the same noise), as on a robot.
         start = self.state.qd_prev if self.state.qd_prev.size else dyn.qd
         self.state, estimate = estimate_external_force(
