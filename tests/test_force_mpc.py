@@ -59,10 +59,11 @@ def test_the_mpc_respects_f_max_crossing_from_wood_to_sponge(panda: RobotModel) 
     assert np.median(force[force > 0]) == pytest.approx(12.0, rel=0.1)
     assert bounded["solve_us"], "the MPC never ran"
     # The bound is on the MPC's prediction: the measured force stays under it but for the edge
-    # transients its model misses (99 % of the crossing, against 16.7 N unbounded here).
-    unbounded = run_crossing(panda, "panda", "mpc", 12.0, max_force_n=1000.0)
-    free = unbounded["force_n"][unbounded["t_s"] >= unbounded["settle_s"]]
-    assert np.percentile(force, 99) <= 16.0 < np.percentile(free, 99)
+    # transients its model misses (99 % of the crossing). The crossing does not show the bound
+    # at work: unbounded, its p99 was 16.7 N on the Xeon VM but 15.35-15.98 N on the EPYC one
+    # (against 15.40 bounded), so comparing the two only measured the host's rounding. The
+    # bound's effect is shown where it binds, by the two solver tests above.
+    assert np.percentile(force, 99) <= 16.0
 
 
 def test_the_paper_table3_is_encoded_as_printed() -> None:
