@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import tempfile
+import threading
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -32,6 +33,12 @@ def _wait_for_mpc(app: TeleopApp, timeout_s: float) -> None:
         time.sleep(0.1)
 
 
+def _sample_ages(app: TeleopApp, stop: threading.Event, ages: list[float]) -> None:
+    """The MPC plan's age from the snapshot at 100 Hz (the drag loop waits on the browser)."""
+    while not stop.wait(0.01):
+        ages.append(app.engine.snapshot().mpc_plan_age_ms)
+
+
 def run_ui_bench(
     robot: str = "panda",
     seconds: float = 10.0,
@@ -53,7 +60,7 @@ def run_ui_bench(
     Returns:
         {"engine": {"rate_hz", "period_error_us": {"p50", "p99", "max"}, "late_share",
          "dropped_ticks", "scheduler"}, "mpc": {"worker", "solves", "plan_age_ms": {"p50",
-         "max"}} (session "full"), "graphics_hz", "drag_latency_ms": {"p50", "p99"},
+         "p99", "samples"}} (session "full"), "graphics_hz", "drag_latency_ms": {"p50", "p99"},
          "seconds", "robot", "session"}.
     """
     from playwright.sync_api import sync_playwright
@@ -65,7 +72,8 @@ def run_ui_bench(
         raise ValueError(f"bench --ui: session {session!r}; use one of {names}")
     config = replace(Config(robot=RobotConfig(name=robot)), web=WebConfig("127.0.0.1", free_port()))
     config = apply_overrides(config, dict(SESSION_PRESETS[session]), "bench --ui --session")
-    mpc = config.teleop.controller.hybrid.force_law == "mpc" and config.haptics.sensorless.enabled
+    controller = config.teleop.controller
+    mpc = controller.mode == "hybrid_force" and controller.hybrid.force_law == "mpc"
     window = max(2000, round(seconds * 1000))
     engine = EngineConfig(stats_window=window, realtime_priority=fifo, mpc_worker=mpc_worker)
     app = TeleopApp(config, engine)
@@ -87,6 +95,10 @@ def run_ui_bench(
             )
             page.mouse.move(x0, y0)
             page.mouse.down()
+            stop = threading.Event()
+            sampler = threading.Thread(target=_sample_ages, args=(app, stop, ages), daemon=True)
+            if mpc:
+                sampler.start()
             start = time.monotonic()
             k = 0
             graphics = []
@@ -96,9 +108,11 @@ def run_ui_bench(
                 dx = 60.0 * math.sin(2 * math.pi * 0.25 * (time.monotonic() - start))
                 page.mouse.move(x0 + dx, y0)
                 graphics.append(app.graphics_hz)
-                ages.append(app.engine.snapshot().mpc_plan_age_ms)
                 time.sleep(max(0.0, start + k / 20.0 - time.monotonic()))
             snap = app.engine.snapshot()
+            stop.set()
+            if mpc:
+                sampler.join()
             browser_fps = page.evaluate("() => window.__frames") / (time.monotonic() - start)
             page.mouse.up()
             context.close()
@@ -130,14 +144,15 @@ def run_ui_bench(
         },
     }
     if mpc:
-        finite = [a for a in ages if math.isfinite(a)]
+        finite = sorted(a for a in ages if math.isfinite(a))
         result["mpc"] = {
             "worker": mpc_worker,
             "solves": snap.mpc_solves,
-            # sampled at 20 Hz: how old the plan the tick applies is (nan in the tick)
+            # sampled at 100 Hz: how old the plan in force is (nan in the tick)
             "plan_age_ms": {
-                "p50": round(sorted(finite)[len(finite) // 2], 2) if finite else math.nan,
-                "max": round(max(finite), 2) if finite else math.nan,
+                "p50": round(finite[len(finite) // 2], 2) if finite else math.nan,
+                "p99": round(finite[int(0.99 * (len(finite) - 1))], 2) if finite else math.nan,
+                "samples": len(finite),
             },
         }
     return result
@@ -158,9 +173,11 @@ def ui_table(r: dict[str, Any]) -> str:
     ]
     if "mpc" in r:
         m = r["mpc"]
-        where = {"off": "in the tick"}.get(m["worker"], f"off the tick (worker {m['worker']})")
-        lines.append(
-            f"  MPC {where}: {m['solves']} solves; plan age p50 {m['plan_age_ms']['p50']:.1f} ms, "
-            f"max {m['plan_age_ms']['max']:.1f} ms"
-        )
+        if m["worker"] == "off":
+            lines.append("  MPC in the tick")
+        else:
+            lines.append(
+                f"  MPC off the tick (worker {m['worker']}): {m['solves']} solves; plan age p50 "
+                f"{m['plan_age_ms']['p50']:.1f} ms, p99 {m['plan_age_ms']['p99']:.1f} ms"
+            )
     return "\n".join(lines)

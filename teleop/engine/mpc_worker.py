@@ -13,7 +13,7 @@ Two workers, one interface (`Backend`):
 
 - `PipeBackend`: a process (`MpcWorker`), started by the UI process beside the engine as the scan
   worker is (a daemonic engine cannot start children), at SCHED_FIFO `WORKER_PRIORITY`, below the
-  engine's tick. The engine's default.
+  engine's tick, its solves held to `WORKER_MAX_DUTY` of a CPU. The engine's default.
 - `ThreadBackend`: a thread in the engine process. OSQP's C solve does release the GIL (measured:
   with the switch interval at 2 s, the main thread ran on during `osqp_solve` and stopped dead
   while a pure-Python thread ran), but the ~0.3-0.5 ms of Python and scipy that build the QP
@@ -25,7 +25,8 @@ period error 952-977 us, 20-30 % of ticks late and the tick's p99 7-8.6 ms; a th
 901-965 us, 8-21 % late, the tick's p50 up to 891 us and only 606-778 plans in 2000 periods
 (27-37 ms old); a process at the normal policy, p99 480-831 us, 1-6 % late, but starved: 199-363
 plans (41-73 ms old); a process at SCHED_FIFO 40, p99 440-971 us, 0.8-21 % late, 1314-1660
-plans, 4.7-8.6 ms old (p50).
+plans, 4.7-8.6 ms old (p50); held to half a CPU (where a solve took ~4 ms of CPU, as then),
+p99 619-889 us, 2-8 % late, 871-945 plans, 9-13 ms old.
 
 Only the engine uses them: headless runs (`telehaptics run`, replays, experiments) keep the
 synchronous `MpcSolver`, so their results stay deterministic. Nothing here reads the wall clock
@@ -52,6 +53,10 @@ from teleop.control.force_laws import JointLimits, MpcConfig, MpcSolver
 from teleop.runtime import request_realtime_priority
 
 WORKER_PRIORITY = 40  # the worker process's SCHED_FIFO priority: below the engine's 50
+# At that priority the worker preempts every normal process (the UI, the browser); on a loaded
+# host one solve took 3-4 ms, nearly a whole CPU at one solve a period, and the page starved.
+# After a solve it rests as long as this share allows before taking the next problem.
+WORKER_MAX_DUTY = 0.5
 _HEADER = struct.Struct("<qqq")  # (session, problem index, posed at ns) before each message
 _JOINT_FIELDS = tuple(f.name for f in fields(JointLimits))
 
@@ -302,16 +307,26 @@ class ThreadBackend:
                 self._cv.notify_all()
 
 
-def mpc_worker_main(conn: Any, priority: int | None = None) -> None:
+def mpc_worker_main(
+    conn: Any, priority: int | None = None, max_duty: float = WORKER_MAX_DUTY
+) -> None:
     """The MPC worker process: serves one session at a time until told to stop or the engine's
     end closes. In: a control ("session", id, MpcConfig) (a fresh solver for that session) or
     ("stop",), and problems (`encode_problem`). Out: a plan per problem solved, or a control
-    ("error", session, traceback). `priority`: its SCHED_FIFO priority (None: the default)."""
+    ("error", session, traceback).
+
+    Args:
+        conn: its end of the engine's pipe.
+        priority: its SCHED_FIFO priority (None: the normal policy).
+        max_duty: the share of a CPU its solves may take (it rests after each accordingly).
+    """
     if priority is not None:
         request_realtime_priority(priority)  # refused: it runs at the normal policy
     solver: MpcSolver | None = None
     session = -1
+    rest_s = 0.0
     while True:
+        time.sleep(rest_s)
         try:
             messages = [conn.recv_bytes()]
             while conn.poll():  # all that queued during the last solve: the latest problem wins
@@ -330,14 +345,17 @@ def mpc_worker_main(conn: Any, priority: int | None = None) -> None:
                 if s == session:
                     latest = problem
         if latest is None or solver is None:
+            rest_s = 0.0
             continue
         p = latest
+        cpu0 = time.thread_time()  # its own CPU time: what the others lose to it
         try:
             depth = solver.solve(p.e0, p.force_n, p.k_eff, p.desired_n, p.period_s, p.joints)
         except Exception:
             with contextlib.suppress(OSError):
                 _send_control(conn, "error", session, traceback.format_exc())
             continue
+        rest_s = (time.thread_time() - cpu0) * (1.0 / max_duty - 1.0)
         try:
             conn.send_bytes(_encode_plan(session, MpcPlan(depth, p.index, p.posed_ns)))
         except OSError:  # the engine is gone
