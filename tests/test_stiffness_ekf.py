@@ -111,3 +111,42 @@ def test_000_eq9_impedance_with_the_estimated_stiffness_by_hand() -> None:
     # M = 2 kg, K_+ = 10000 N/m, delta = 0.5: x~ = 2 mm, x~' = 0.01 m/s, x~'' = 0.5 m/s^2
     # F_p = 2 * 0.5 + 10000 * 0.002 + 0.5 * 100 * 0.01 = 1 + 20 + 0.5 = 21.5 N
     assert impedance_force_n(2.0, 1e4, 0.5, 0.002, 0.01, 0.5) == pytest.approx(21.5)
+
+
+def test_no_kernel_compiles_during_a_tick(panda: RobotModel) -> None:
+    """The drives and the EKF warm their compiled kernels when they are made: the ticks of a
+    session with every paper's controller, through the first contact and the EKF's start, find
+    each kernel already compiled for the arrays they pass (a compile there would stall a tick
+    for seconds)."""
+    import numba
+
+    import haptics.estimation.sensorless as sensorless
+    import haptics.estimation.stiffness_ekf as stiffness_ekf
+    import teleop.control.force_laws as force_laws
+
+    kernels = {
+        f"{module.__name__}.{name}": fn
+        for module in (sensorless, stiffness_ekf, force_laws)
+        for name, fn in vars(module).items()
+        if isinstance(fn, numba.core.registry.CPUDispatcher)
+    }
+    assert len(kernels) >= 8
+    config = Config()
+    hybrid = replace(config.teleop.controller.hybrid, force_law="gape")
+    config = replace(
+        config,
+        haptics=replace(
+            config.haptics, sensorless=replace(config.haptics.sensorless, enabled=True)
+        ),
+        teleop=replace(
+            config.teleop,
+            controller=replace(config.teleop.controller, mode="hybrid_force", hybrid=hybrid),
+        ),
+    )
+    with Session(config, robot=panda) as session:
+        compiled = {name: len(fn.signatures) for name, fn in kernels.items()}
+        for _ in range(1000):
+            session.step(session.dt_s)
+        assert session.contact_estimator is not None
+        assert session.contact_estimator.state is not None  # the EKF ran
+    assert {name: len(fn.signatures) for name, fn in kernels.items()} == compiled
