@@ -53,8 +53,8 @@ from teleop.control.force_laws import JointLimits, MpcConfig, MpcSolver
 from teleop.runtime import request_realtime_priority
 
 WORKER_PRIORITY = 40  # the worker process's SCHED_FIFO priority: below the engine's 50
-# At that priority the worker preempts every normal process (the UI, the browser); on a loaded
-# host one solve took 3-4 ms, nearly a whole CPU at one solve a period, and the page starved.
+# At that priority the worker preempts every normal process (the UI, the browser); on the
+# loaded VM one solve took ~4 ms of CPU, a whole CPU at one solve a period taken from them.
 # After a solve it rests as long as this share allows before taking the next problem.
 WORKER_MAX_DUTY = 0.5
 _HEADER = struct.Struct("<qqq")  # (session, problem index, posed at ns) before each message
