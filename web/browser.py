@@ -83,9 +83,14 @@ def wait_until(predicate: Callable[[], Any], timeout_s: float, what: str) -> Any
     raise TimeoutError(f"timed out after {timeout_s} s waiting for {what}")
 
 
-def open_page(context: Any, app: Any, timeout_s: float = 60.0) -> Any:
-    """Opens the app's page and waits for its canvas and its client."""
+def open_page(context: Any, app: Any, timeout_s: float = 90.0) -> Any:
+    """Opens the app's page and waits for its canvas and its client; every later page action
+    (a click, a wait for a selector) may take up to `timeout_s` too."""
     page = context.new_page()
+    # Playwright's default of 30 s per action was not enough on the loaded 2-core VM: with the
+    # page drawing by software GL, clicks on a visible, stable button timed out while the
+    # renderer's main thread was busy (two browser test runs at once, CI of fb1effc).
+    page.set_default_timeout(timeout_s * 1000)
     page.goto(f"http://127.0.0.1:{app.config.web.port}")
     page.wait_for_selector("canvas", timeout=timeout_s * 1000)
     wait_until(lambda: app.server.get_clients(), timeout_s, "the browser to connect")
