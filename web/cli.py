@@ -112,7 +112,8 @@ def _parser() -> argparse.ArgumentParser:
         help="which controllers run: default (Cartesian impedance) or full (every paper's "
         "controller: 001's sensorless drives and hybrid force controller on the estimated "
         "force, 000's MPC force law with its stiffness EKF; headless, the MPC solves in the "
-        "tick every 4 ms and the result also reports the ticks without a solve)",
+        "tick every 4 ms and the result also reports the ticks without a solve; with --ui "
+        "the engine runs it in a worker process off the tick)",
     )
     bench.add_argument(
         "--rate",
