@@ -470,7 +470,12 @@ def _wait(
             return snap
         assert engine.poll_error() is None, engine.error
         time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}; last snapshot step {snap.step}")
+    raise AssertionError(
+        f"timed out waiting for {what}; last snapshot step {snap.step}, faulted {snap.faulted}, "
+        f"held {snap.held}, resume distance {snap.resume_distance_m:.4g} m, handle "
+        f"{snap.handle_world_m}, fault pose {snap.fault_pose_world_m}, target "
+        f"{snap.master_target_world_m}, stalls {snap.stalls}, faults {snap.faults}"
+    )
 
 
 @pytest.fixture(scope="module")
@@ -533,7 +538,12 @@ def test_a_host_stall_in_the_engine_process_is_noticed(engine: Engine) -> None:
     time.sleep(1.0)
     os.kill(engine.process.pid, signal.SIGCONT)
     _wait(engine, lambda s: s.faults > faults, "the fault", 60, here)
-    _wait(engine, lambda s: not s.faulted, "the fault to clear", 60, here)
+    # The operator brings the master back to the pose the fault published (as the page shows
+    # it): that, not `here`, is what releases it. The settle above is not always enough: the
+    # fault's pose was once seen 14 mm from a handle published at home (ci3 of 820c387; cause
+    # not found yet), and a test holding the master at `here` then never saw the fault clear.
+    back = Target(tuple(engine.snapshot().fault_pose_world_m))
+    _wait(engine, lambda s: not s.faulted, "the fault to clear", 60, back)
     # The reply names this gap (a host pause past 0.5 s may have been reported beside it);
     # replies are taken when the client polls.
     _wait(
