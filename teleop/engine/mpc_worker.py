@@ -50,6 +50,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from teleop.control.force_laws import JointLimits, MpcConfig, MpcSolver
+from teleop.engine.scan_worker import stop_process
 from teleop.runtime import request_realtime_priority
 
 WORKER_PRIORITY = 40  # the worker process's SCHED_FIFO priority: below the engine's 50
@@ -393,13 +394,7 @@ class MpcWorker:
         solve (milliseconds) is terminated after a short wait."""
         with contextlib.suppress(OSError):  # still ours (not handed to an engine): say so
             _send_control(self.engine_end, "stop")
-        if self.process.is_alive():
-            self.process.join(min(timeout_s, 1.0))
-            if self.process.is_alive():
-                self.process.terminate()
-                self.process.join(timeout_s)
-        with contextlib.suppress(OSError):
-            self.engine_end.close()
+        stop_process(self.process, self.engine_end, timeout_s)
 
 
 class PipeBackend:

@@ -87,6 +87,18 @@ def scan_request(session: Any, request_id: int, config_data: dict[str, Any]) -> 
     }
 
 
+def stop_process(process: Any, engine_end: Any, timeout_s: float) -> None:
+    """Waits up to a second for a worker to exit by itself, terminates it if it has not, and
+    closes the pipe end it would have handed to the engine (shared by the scan and MPC workers)."""
+    if process.is_alive():
+        process.join(min(timeout_s, 1.0))
+        if process.is_alive():
+            process.terminate()
+            process.join(timeout_s)
+    with contextlib.suppress(OSError):
+        engine_end.close()
+
+
 def _release_freed_memory() -> None:
     """Hands the freed heap back to the OS after a scan (glibc's malloc_trim).
 
@@ -192,10 +204,4 @@ class ScanWorker:
     def stop(self, timeout_s: float = 5.0) -> None:
         """Stops the worker (idempotent). It exits by itself once the engine's end has closed;
         one busy with a scan (nothing to save) is terminated after a short wait."""
-        if self.process.is_alive():
-            self.process.join(min(timeout_s, 1.0))
-            if self.process.is_alive():
-                self.process.terminate()
-                self.process.join(timeout_s)
-        with contextlib.suppress(OSError):
-            self.engine_end.close()
+        stop_process(self.process, self.engine_end, timeout_s)
