@@ -153,3 +153,21 @@ def test_experiment_prints_its_modules_table_or_its_json(
     assert "wrote x.png" in format_table(result) and seen == [tmp_path / "impact"]
     assert cli.main(["experiment", "impact", "--out", str(tmp_path), "--json"]) == 0
     assert json.loads(capsys.readouterr().out) == result
+
+
+def test_palpation_ramp_flag_reaches_run_palpation(monkeypatch: pytest.MonkeyPatch) -> None:
+    """`--ramp-s` is the ramp run_palpation gets; left out, PALPATION_RAMP_S (issue 18)."""
+    from teleop.experiments import seed000
+    from web import cli
+
+    seen: list[float] = []
+
+    def run_palpation(robot: str, out_dir: Path, ramp_s: float) -> dict[str, Any]:
+        seen.append(ramp_s)
+        return {}
+
+    monkeypatch.setattr(seed000, "run_palpation", run_palpation)
+    for argv in (["--ramp-s", "0"], ["--ramp-s", "0.15"], []):
+        args = cli._parser().parse_args(["experiment", "seed000-palpation", *argv])
+        cli._run_palpation(args, Path("unused"), lambda *a: None)
+    assert seen == [0.0, 0.15, seed000.PALPATION_RAMP_S]

@@ -225,6 +225,14 @@ def _parser() -> argparse.ArgumentParser:
         help="seed000-continuous: runs per method and force (default 4, 000's four subjects)",
     )
     experiment.add_argument(
+        "--ramp-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="seed000-palpation: how long each change of the muscle takes (default 0.2 s, "
+        "PALPATION_RAMP_S; 0: an instant switch at constant depth, as before issue 18)",
+    )
+    experiment.add_argument(
         "--speeds",
         type=float,
         nargs="+",
@@ -521,9 +529,10 @@ def _run_continuous(args: argparse.Namespace, out: Path, progress: Progress) -> 
 
 def _run_palpation(args: argparse.Namespace, out: Path, progress: Progress) -> Result:
     """`experiment seed000-palpation` (no progress: one continuous run)."""
-    from teleop.experiments.seed000 import run_palpation
+    from teleop.experiments.seed000 import PALPATION_RAMP_S, run_palpation
 
-    return run_palpation(args.robot, out_dir=out)
+    ramp_s = PALPATION_RAMP_S if args.ramp_s is None else args.ramp_s
+    return run_palpation(args.robot, out_dir=out, ramp_s=ramp_s)
 
 
 def _seed002_spec(args: argparse.Namespace, **kw: Any) -> Any:
