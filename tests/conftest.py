@@ -29,3 +29,15 @@ def panda() -> RobotModel:
 @pytest.fixture(scope="session")
 def tx60l() -> RobotModel:
     return load_robot(RobotConfig(name="tx60l"))
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Keeps each module's tests on one pytest-xdist worker (scripts/test runs two).
+
+    `--dist loadgroup` sends a group to one worker; a test without an `xdist_group` mark joins
+    its module's group, so module fixtures (an engine, a browser, a Ray cluster) start once.
+    Modules that must not overlap each other (the Ray clusters) share a named group.
+    """
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::", 1)[0]))

@@ -13,6 +13,9 @@ from teleop.experiments.seed000 import crossing_points, run_continuous, sweep_cr
 # The module-scoped local cluster of paper 002's sweep test (started once here, stopped after).
 from tests.test_seed002_sweep import local_ray  # noqa: F401
 
+# A local Ray cluster: on the worker of the other Ray modules, one after another (conftest).
+pytestmark = pytest.mark.xdist_group("ray")
+
 # Wall-clock figures a run reports besides its physics: the MPC's solve times and the sweep's.
 TIMING_KEYS = ("sweep", "mpc_solve_us", "plots")
 

@@ -17,6 +17,9 @@ from teleop.experiments.seed002_dataset import (
 )
 from teleop.sweep.runner import ray_cluster
 
+# Local Ray clusters: these modules run on one pytest-xdist worker, one after another (conftest).
+pytestmark = pytest.mark.xdist_group("ray")
+
 # Two runs of 0.1 s (25 records each): the perturbation off and on, the spreads' draws on.
 SPEC = DatasetSpec(materials=("steel",), paths=("zigzag",), duration_s=0.1, seed=5)
 

@@ -82,6 +82,7 @@ def test_bad_input_is_named() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ray")  # with the other Ray clusters, one after another (conftest)
 def test_ray_local_cluster_runs_tasks_and_stops(tmp_path: Path) -> None:
     import ray
 
