@@ -6,10 +6,13 @@ For each material a block of it under the tool (the predefined contact point is 
 centre): the slave descends until contact under 001's force controller (F/T-sensor feedback,
 F_d = 10 N) and holds 10 N for `hold_s` (000: 20 s) while the EKF of 000 eq 1-8
 (`haptics.stiffness_ekf`) estimates the contact stiffness from the joint positions and the
-external joint torque (a joint-torque sensor with 0.05 N m noise). 000 Fig 5: the estimate
-converges and orders the materials. The simulation's own contact stiffness is known for the
-soft materials (pybullet's compliant contact, Hertz linearised at 5 mm; see scene/world.py), so
-the estimate is also checked against it; wood is pybullet's rigid contact (no set stiffness).
+external joint torque (a joint-torque sensor with 0.05 N m noise). The EKF is not handed the
+simulator's contact point or normal: the contact position is estimated from the robot's own
+sensing (`haptics.estimation.contact_position`: the surface where the F/T sensor's force set
+in, under the tool's centre by 000 eq 10 on the measured joints; the normal the force's
+direction). 000 Fig 5: the estimate converges and orders the materials. The simulation's
+contact law is known (issue 17's: Hertz on silica gel and foam, Kelvin-Voigt on sponge, rigid
+on wood), so the estimate is also checked against the law's secant stiffness at the held force.
 
 Palpation (000 Fig 7): a forearm-like block under a constant 5 N press, its muscle changing
 between relaxed (20 kPa) and contracted (120 kPa) every 6 s, each change over 0.2 s; the
@@ -32,6 +35,12 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from haptics.estimation.contact_position import (
+    OnsetTracker,
+    contact_position_m,
+    tool_centre_m,
+    track_onset,
+)
 from haptics.estimation.stiffness_ekf import (
     ContactGeometry,
     EkfConfig,
@@ -154,8 +163,12 @@ def _press_and_estimate(
     t_est, k_est, k_std, forces, k_true = [], [], [], [], []
     state: EkfState | None = None
     geometry: ContactGeometry | None = None
+    onset = OnsetTracker()
+    contact_m: list[npt.NDArray[np.float64]] = []
     with Session(config, source=path, robot=robot) as session:
         h = session.dt_s
+        # The truth, for the record only: the block's top under the tool's centre (flat, +z).
+        surface_truth_m = session.world.layout.block_top_z_m + robot.tool_radius_m
         for _ in range(steps):
             while pending and pending[0][0] <= session.t_s:
                 start, material = pending.pop(0)
@@ -170,25 +183,23 @@ def _press_and_estimate(
                     session.world.set_material("block", current)
             snap = session.step(h)
             contact = snap.contact
-            if geometry is None:
-                if not (contact.in_contact and contact.normal_force_n > 0.5):
-                    continue
-                # The contact point: where the tool's centre is when the sphere first touches.
-                n = np.array(contact.normal_world)
-                geometry = ContactGeometry(
-                    n, np.array(contact.point_world_m) + robot.tool_radius_m * n
-                )
-                state = ekf_init(snap.q_rad, snap.qd_rad_s, ekf_config)
+            # The robot's own sensing at the tick's end: the encoders and the F/T sensor.
             q_next, _ = session.world.joint_state()
+            q_meas = q_next + ekf_config.obs_q_std_rad * rng.standard_normal(robot.nq)
+            sensed_n = np.asarray(contact.force_world_n, dtype=float)
+            if geometry is None:
+                # 000 estimates the contact position (not pybullet's point or normal): the
+                # surface where the sensed force set in, under the tool's centre by eq 10.
+                onset, geometry = track_onset(onset, tool_centre_m(robot, data, q_meas), sensed_n)
+                if geometry is None:
+                    continue
+                state = ekf_init(snap.q_rad, snap.qd_rad_s, ekf_config)
             pin.computeJointJacobians(robot.model, data, q_next)
             pin.updateFramePlacements(robot.model, data)
             J = pin.getFrameJacobian(
                 robot.model, data, robot.tool_frame_id, pin.LOCAL_WORLD_ALIGNED
             )[:3]
-            tau_ext = J.T @ contact.force_world_n + ekf_config.obs_tau_std_nm * rng.standard_normal(
-                robot.nq
-            )
-            q_meas = q_next + ekf_config.obs_q_std_rad * rng.standard_normal(robot.nq)
+            tau_ext = J.T @ sensed_n + ekf_config.obs_tau_std_nm * rng.standard_normal(robot.nq)
             assert state is not None  # made with the geometry
             state = ekf_step(
                 state, robot, data, snap.tau_nm, q_meas, tau_ext, geometry, ekf_config, h
@@ -197,9 +208,10 @@ def _press_and_estimate(
             k_est.append(state.stiffness_n_per_m)
             k_std.append(state.stiffness_std_n_per_m)
             forces.append(contact.normal_force_n)
+            contact_m.append(contact_position_m(robot, data, state, geometry))
             sim = _material_stiffness_n_per_m(config, current, robot.tool_radius_m)
             k_true.append(np.nan if sim is None else sim)
-    if state is None:
+    if state is None or geometry is None:
         raise RuntimeError(f"seed000 {material}: the tool never touched the block")
     return {
         "t_s": np.array(t_est),
@@ -207,6 +219,14 @@ def _press_and_estimate(
         "k_std": np.array(k_std),
         "force_n": np.array(forces),
         "k_true": np.array(k_true),
+        # The estimated geometry (the tool's centre at the onset, the first force's direction),
+        # the EKF's contact position each tick (eq 10 at mu_q: the sphere's point on the pressed
+        # surface, (N, 3)), and the truth's surface height for the tool's centre (the block's
+        # top + the radius; its normal is +z).
+        "surface_point_m": geometry.point_m,
+        "normal": geometry.normal,
+        "contact_point_m": np.array(contact_m),
+        "surface_truth_z_m": np.array([surface_truth_m]),
     }
 
 
@@ -237,8 +257,27 @@ def run_material(
         "converged_s": converged_at,
         "force_n": {"median": float(np.median(f[hold])), "sd": float(np.std(f[hold]))},
         "limit_cycle": force_oscillation(f[hold], config.scene.dt_s),
+        "contact_position": _contact_position_row(series, robot.tool_radius_m, hold),
     }
     return {"row": row, "t_s": t, "k": k, "k_std": k_std}
+
+
+def _contact_position_row(
+    series: dict[str, npt.NDArray[np.float64]], tool_radius_m: float, hold: npt.NDArray[np.bool_]
+) -> dict[str, float]:
+    """The contact position 000 estimates, against the truth's block: the estimated surface's
+    height error (the tool's centre at the onset, less the block's top + radius), the estimated
+    normal's tilt from the block's +z, and the EKF's contact position (eq 10 at mu_q) as a depth
+    under the block's top over the hold (median)."""
+    top_m = float(series["surface_truth_z_m"][0])
+    n_z = min(1.0, max(-1.0, float(series["normal"][2])))
+    return {
+        "surface_error_m": float(series["surface_point_m"][2]) - top_m,
+        "normal_tilt_deg": float(np.degrees(np.arccos(n_z))),
+        "contact_depth_m": top_m
+        - tool_radius_m
+        - float(np.median(series["contact_point_m"][hold, 2])),
+    }
 
 
 def force_oscillation(force_n: npt.NDArray[np.float64], dt_s: float) -> dict[str, float]:
