@@ -130,7 +130,7 @@ def contact_from_points(
         point = np.asarray(first[_POS_ON_B] if first_sign > 0 else first[_POS_ON_A], dtype=float)
     friction = np.array((fx - nx, fy - ny, fz - nz))
     for arr in (unit, point, friction):
-        arr.flags.writeable = False
+        arr.setflags(write=False)  # cheaper than `arr.flags.writeable = False`
     return ContactRecord(
         in_contact=True,
         n_points=n,

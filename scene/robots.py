@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -58,12 +59,14 @@ class RobotModel:
     tau_max_nm: npt.NDArray[np.float64]
     home_q_rad: npt.NDArray[np.float64]
 
-    @property
+    # Cached (in the instance dict, which a frozen dataclass allows): the tick asks for both a
+    # few times, and each read through pinocchio's binding cost ~0.3 us.
+    @functools.cached_property
     def nq(self) -> int:
         """Number of actuated joints."""
         return self.model.nq
 
-    @property
+    @functools.cached_property
     def redundant(self) -> bool:
         """True when the arm has more joints than the 6-D tool task."""
         return self.model.nv > 6

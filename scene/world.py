@@ -728,7 +728,7 @@ def _record(
     depth = max((-float(pt[8]) for _, pt in touching), default=0.0)
     arrays = [np.array(a, dtype=float) for a in (point_world_m, normal_world, friction_world_n)]
     for a in arrays:
-        a.flags.writeable = False
+        a.setflags(write=False)  # cheaper than `a.flags.writeable = False`
     return ContactRecord(
         in_contact=True,
         n_points=max(1, len(touching)),

@@ -171,7 +171,7 @@ def _vec3(a: npt.NDArray[np.float64]) -> tuple[float, float, float]:
 
 
 def _frozen(a: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-    a.flags.writeable = False
+    a.setflags(write=False)  # half the cost of `a.flags.writeable = False` (no flags object)
     return a
 
 
@@ -601,7 +601,10 @@ class Session:
             rejected_targets=master.rejected_targets,
             torque_saturations=self.torque_saturations,
             events=events,
-            estimated_force_world_n=_frozen(np.array(self._estimated, dtype=float)),
+            # Without the drives it is the read-only zero vector: no copy to make.
+            estimated_force_world_n=(
+                _ZERO3 if self.drive is None else _frozen(np.array(self._estimated, dtype=float))
+            ),
             predicted_normal=_ZERO3 if self._hybrid is None else _frozen(self._hybrid.s_n.copy()),
             amendment_m=0.0 if self._hybrid is None else self._hybrid.e_m,
             surface_guess=guess,
