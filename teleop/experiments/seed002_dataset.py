@@ -354,7 +354,8 @@ def write_dataset(
         records = generate(runs, workers, backend, address, sweep_progress)
         for i, (run, record) in enumerate(zip(runs, records, strict=True)):
             n = len(record["t_s"])
-            arrays = [
+            # Typed: mypy 2 joins the stubs' per-type array classes to `object` otherwise.
+            arrays: list[pa.Array[Any]] = [
                 pa.array(np.full(n, i, dtype=np.int32)),
                 pa.array([run.material] * n, pa.string()),
                 pa.array([run.path] * n, pa.string()),
