@@ -176,11 +176,11 @@ def lowpass_step(
     Returns:
         (new state, filtered (3,) vector).
     """
-    return _sos_step(lp.coefficients, z, np.ascontiguousarray(x, dtype=np.float64))
+    return sos_step(lp.coefficients, z, np.ascontiguousarray(x, dtype=np.float64))
 
 
 @kernel
-def _sos_step(
+def sos_step(
     c: npt.NDArray[np.float64], z: LowPassState, x: npt.NDArray[np.float64]
 ) -> tuple[LowPassState, npt.NDArray[np.float64]]:
     """The sections in turn: y = b0 x + z0; z0' = b1 x - a1 y + z1; z1' = b2 x - a2 y."""

@@ -16,6 +16,9 @@ import numpy.typing as npt
 
 from scene.frozen import fast_init
 
+# Below this hand speed the damper cannot act (alpha would blow up).
+MIN_SPEED_M_S = 1e-6
+
 
 @fast_init
 @dataclass(frozen=True)
@@ -37,7 +40,7 @@ def passivity_step(
     velocity_m_s: npt.NDArray[np.float64],
     dt_s: float,
     control: bool,
-    min_speed_m_s: float = 1e-6,
+    min_speed_m_s: float = MIN_SPEED_M_S,
 ) -> tuple[PassivityState, npt.NDArray[np.float64], float]:
     """Observes the port energy for one tick and, if `control`, damps a negative balance.
 

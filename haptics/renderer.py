@@ -31,9 +31,11 @@ from haptics.feedback import (
     lowpass_step,
     ramp_step,
     rate_limit,
+    sos_step,
 )
 from haptics.friction import coulomb_threshold_friction, hertz_corrected_friction
 from haptics.jit import kernel
+from haptics.passivity import MIN_SPEED_M_S as _MIN_SPEED_M_S
 from haptics.passivity import PassivityState, passivity_step
 from haptics.rigid import (
     dynamics_based_force,
@@ -352,6 +354,96 @@ def _impact_at_onset(
     return ImpactState(inp.t_s, impulse, duration)
 
 
+_NO_SECTIONS = np.zeros((0, 5))  # a renderer without the low-pass: no sections to run
+_NO_STATE = np.zeros((0, 2, 3))
+
+
+def _shaped_feedback(
+    p: RendererParams,
+    passivity: PassivityState,
+    z: LowPassState | None,
+    f: npt.NDArray[np.float64],
+    s: float,
+    mv: npt.NDArray[np.float64],
+) -> tuple[LowPassState | None, npt.NDArray[np.float64], bool, PassivityState, float]:
+    """The feedback chain without a rate limit (scale by S(t), low-pass, clamp, passivity,
+    clamp) in one compiled call: (low-pass state, feedback, clamped, passivity state, alpha).
+
+    The same floats as `lowpass_step`, `clamp_force_norm`, `passivity_step` and
+    `clamp_force_norm` in turn (tests/test_renderer.py compares them); the vectors go in as
+    floats, so a read-only array never makes numba compile another signature.
+    """
+    cfg = p.config
+    fx, fy, fz = f.tolist()
+    vx, vy, vz = mv.tolist()
+    lp = p.lowpass
+    out, z_new, clamped, alpha, energy, dissipated, active = _feedback_chain(
+        fx,
+        fy,
+        fz,
+        float(cfg.force_scale * s),  # floats and bools: one compiled signature
+        _NO_SECTIONS if lp is None else lp.coefficients,
+        _NO_STATE if z is None else z,
+        float(cfg.max_feedback_force_n),
+        vx,
+        vy,
+        vz,
+        float(p.dt_s),
+        bool(cfg.passivity),
+        passivity.energy_j,
+        passivity.dissipated_j,
+        passivity.active_ticks,
+    )
+    state = PassivityState(energy, dissipated, active)
+    return (None if lp is None else z_new), out, clamped, state, alpha
+
+
+@kernel
+def _feedback_chain(
+    fx: float,
+    fy: float,
+    fz: float,
+    gain: float,
+    sections: npt.NDArray[np.float64],
+    z: LowPassState,
+    max_force_n: float,
+    vx: float,
+    vy: float,
+    vz: float,
+    dt_s: float,
+    control: bool,
+    energy_j: float,
+    dissipated_j: float,
+    active_ticks: int,
+) -> tuple[npt.NDArray[np.float64], LowPassState, bool, float, float, float, int]:
+    """`_shaped_feedback`'s arithmetic, written in the same order as the pure functions."""
+    x = np.empty(3)
+    x[0], x[1], x[2] = gain * fx, gain * fy, gain * fz
+    z_new, out = sos_step(sections, z, x)
+    # clamp_force_norm
+    norm = math.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
+    clamped = not norm <= max_force_n  # as clamp_force_norm reads it (NaN clamps)
+    if clamped:
+        out = out * (max_force_n / norm)
+    # passivity_step (its default min_speed_m_s)
+    power_in = -(out[0] * vx + out[1] * vy + out[2] * vz)
+    energy = energy_j + power_in * dt_s
+    speed2 = vx * vx + vy * vy + vz * vz
+    alpha = 0.0
+    if control and not energy >= 0.0 and not speed2 < _MIN_SPEED_M_S * _MIN_SPEED_M_S:
+        alpha = -energy / (speed2 * dt_s)
+        out = np.array((out[0] - alpha * vx, out[1] - alpha * vy, out[2] - alpha * vz))
+        dissipated_j = dissipated_j + alpha * speed2 * dt_s
+        energy = 0.0
+        active_ticks += 1
+    # clamp_force_norm again
+    norm = math.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
+    if not norm <= max_force_n:
+        out = out * (max_force_n / norm)
+        clamped = True
+    return out, z_new, clamped, alpha, energy, dissipated_j, active_ticks
+
+
 def render_step(
     p: RendererParams, state: RendererState, inp: RenderInput
 ) -> tuple[RendererState, RenderOutput]:
@@ -396,18 +488,22 @@ def render_step(
         deformation = DeformationState()
         impact = ImpactState()
         f = _ZERO3
-    out = (cfg.force_scale * s) * f
     z = state.lowpass_z
-    if p.lowpass is not None:
-        if z is None:
-            z = lowpass_init(p.lowpass)
-        z, out = lowpass_step(p.lowpass, z, out)
-    if cfg.max_force_rate_n_per_s > 0.0:
-        out = rate_limit(state.previous_feedback_n, out, cfg.max_force_rate_n_per_s * p.dt_s)
-    out, clamped = clamp_force_norm(out, cfg.max_feedback_force_n)
+    if p.lowpass is not None and z is None:
+        z = lowpass_init(p.lowpass)
     mv = inp.master_velocity_m_s if ok else _ZERO3
-    passivity, out, alpha = passivity_step(state.passivity, out, mv, p.dt_s, cfg.passivity)
-    out, clamped_again = clamp_force_norm(out, cfg.max_feedback_force_n)
+    if cfg.max_force_rate_n_per_s > 0.0:
+        # The rate limit sits between the low-pass and the clamp: the chain step by step.
+        out = (cfg.force_scale * s) * f
+        if p.lowpass is not None and z is not None:
+            z, out = lowpass_step(p.lowpass, z, out)
+        out = rate_limit(state.previous_feedback_n, out, cfg.max_force_rate_n_per_s * p.dt_s)
+        out, clamped = clamp_force_norm(out, cfg.max_feedback_force_n)
+        passivity, out, alpha = passivity_step(state.passivity, out, mv, p.dt_s, cfg.passivity)
+        out, clamped_again = clamp_force_norm(out, cfg.max_feedback_force_n)
+        clamped = clamped or clamped_again
+    else:
+        z, out, clamped, passivity, alpha = _shaped_feedback(p, state.passivity, z, f, s, mv)
     new_state = RendererState(ramp_state, impact, deformation, z, out, passivity, rejected)
     return new_state, RenderOutput(
         model=model,
@@ -417,7 +513,7 @@ def render_step(
         contact_force_n=f,
         ramp=s,
         feedback_force_n=out,
-        clamped=clamped or clamped_again,
+        clamped=clamped,
         passivity_alpha=alpha,
         passivity_energy_j=passivity.energy_j,
     )
@@ -433,6 +529,10 @@ class HapticRenderer:
     def __init__(self, params: RendererParams) -> None:
         self.params = params
         self.state = RendererState()
+        # The feedback chain's kernel once (numba compiles it, or loads its cache): no tick waits.
+        lp = params.lowpass
+        z = None if lp is None else lowpass_init(lp)
+        _shaped_feedback(params, PassivityState(), z, np.zeros(3), 1.0, np.zeros(3))
 
     def update_materials(self, materials: dict[str, Material]) -> None:
         """Takes a changed scene (between ticks)."""
