@@ -36,6 +36,7 @@ from scene.contact_laws import (
     implicit_normal_force_n,
     law_for,
 )
+from scene.frozen import fast_init
 from scene.materials import Material, get_material
 from scene.robots import RobotModel, tool_pose
 
@@ -62,6 +63,7 @@ _AABB_SLACK_SPEED_M_S = 10.0
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
+@fast_init
 @dataclass(frozen=True)
 class ToolTerms:
     """The slave's terms at the tool point for the coming step, world frame (from a caller that
@@ -83,6 +85,7 @@ class ToolTerms:
     free_accel_m_s2: npt.NDArray[np.float64]
 
 
+@fast_init
 @dataclass(frozen=True)
 class LawContact:
     """The force a contact law put on the tool during the last step (world frame).
@@ -602,7 +605,7 @@ class PhysicsWorld:
         pin.forwardKinematics(model, data, q, qd, self._zero_qdd)
         centre = pin.updateFramePlacement(model, data, fid).translation
         lin = pin.getFrameClassicalAcceleration(model, data, fid, _LWA)
-        bias6 = lin.vector.copy()  # [linear; angular], as the twist (one copy, no concatenate)
+        bias6 = lin.vector  # [linear; angular], as the twist (read once below: no copy)
         # Fresh float64 C arrays: the kernel's one compiled signature (a read-only or strided
         # array would make numba compile another one inside a tick).
         A6, v6 = np.array(tool.inverse_mass, dtype=float), np.array(tool.velocity_m_s, dtype=float)
@@ -724,9 +727,9 @@ def _record(
     friction_world_n: npt.NDArray[np.float64],
     touching: list[tuple[str, tuple[Any, ...]]],
 ) -> ContactRecord:
-    """A contact record of the laws' contact (arrays frozen)."""
+    """A contact record of the laws' contact (arrays frozen: the caller's, fresh ones)."""
     depth = max((-float(pt[8]) for _, pt in touching), default=0.0)
-    arrays = [np.array(a, dtype=float) for a in (point_world_m, normal_world, friction_world_n)]
+    arrays = [np.asarray(a, dtype=float) for a in (point_world_m, normal_world, friction_world_n)]
     for a in arrays:
         a.setflags(write=False)  # cheaper than `a.flags.writeable = False`
     return ContactRecord(
