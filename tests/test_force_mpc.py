@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -209,3 +211,97 @@ def test_the_offset_free_mpc_removes_a_static_error_the_model_lacks() -> None:
     without, with_estimate = settle(0.0), settle(0.3)
     assert abs(without - 10.0) > 0.2
     assert abs(with_estimate - 10.0) < 0.2 * abs(without - 10.0)
+
+
+# -- issue 18 item 3: the second-order model on rigid and Hertz contacts, the disturbance -----
+
+_K_LOOP, _T = 2.6e4, 0.004
+
+
+def _press_rigid(config: MpcConfig, k_ekf: float, hertz_gain: float) -> np.ndarray:
+    """The MPC pressing a rigid surface through the joint loop: the tool is held where it
+    touches, so the force is the loop's spring at once, F = k_loop e (the wood in the crossing:
+    one demand step of 80 um moved the sensed force by ~3 N within the tick)."""
+    from teleop.control.force_laws import InnerLoopState
+
+    mpc, e, forces = MpcSolver(config), 0.0, []
+    for _ in range(100):
+        plant = InnerLoopState(k_ekf, _K_LOOP, e, 0.0, hertz_gain)
+        force = _K_LOOP * max(e, 0.0)
+        e = mpc.solve(e, force, effective_stiffness(k_ekf, _K_LOOP), 5.0, _T, None, plant)
+        forces.append(_K_LOOP * max(e, 0.0))
+    return np.array(forces)
+
+
+def test_the_loop_model_takes_a_contact_stiffer_than_its_cap_as_rigid() -> None:
+    # The EKF at its cap (1e7 N/m) on a rigid plant: the capped spring's model lags the plant's
+    # instant response and the plan rang at the speed bound (period 2, ~1 N SD; the crossing's
+    # wood SD); taken as rigid, it holds F_d.
+    rigid = _press_rigid(MpcConfig(inner_loop_model="second_order"), 1e7, float("nan"))
+    assert np.abs(rigid[50:] - 5.0).max() < 0.01
+    capped = _press_rigid(
+        MpcConfig(inner_loop_model="second_order", rigid_above_cap=False), 1e7, float("nan")
+    )
+    assert capped[50:].std() > 0.5
+
+
+def test_the_loop_model_reads_the_hertz_stiffness_of_the_material_under_the_tool() -> None:
+    from scene.contact_laws import hertz_gain
+
+    # Still on the wood the EKF read 1.8e5 N/m (under the cap): with its stiffness the model
+    # rang as above; eq 11's tangent for wood (E 0.8 GPa) is rigid for the model.
+    wood = hertz_gain(0.8e9 / (1 - 0.3**2), 0.025)
+    config = MpcConfig(inner_loop_model="second_order")
+    assert np.abs(_press_rigid(config, 1.8e5, wood)[50:] - 5.0).max() < 0.01
+    ekf = replace(config, model_stiffness="ekf")
+    assert _press_rigid(ekf, 1.8e5, wood)[50:].std() > 0.5
+    # Past the wood onto silica gel the EKF's estimate stays at the wood's cap: with it the
+    # model called the gel rigid and overshot; with the gel's Hertz tangent it does not.
+    gel = hertz_gain(2e6 / (1 - 0.48**2), 0.025)
+    ours = _press_hertz(config, 1e7, gel)
+    assert ours.max() < 5.0 * 1.06 and np.abs(ours[20:] - 5.0).max() < 0.02
+    stale = _press_hertz(ekf, 1e7, gel)
+    assert stale.max() > 5.0 * 1.2
+
+
+def _press_hertz(config: MpcConfig, k_ekf: float, gain: float) -> np.ndarray:
+    """The MPC pressing a Hertz contact (F = K d^1.5) through the second-order joint loop,
+    integrated at 0.1 ms: the force after each period."""
+    import math
+
+    from teleop.control.force_laws import InnerLoopState
+
+    w = 2.0 * math.pi * config.loop_bandwidth_hz
+    mass, sub = _K_LOOP / w**2, 40
+    h = _T / sub
+    mpc, x, xd, e, forces = MpcSolver(config), 0.0, 0.0, 0.0, []
+    for _ in range(60):
+        plant = InnerLoopState(k_ekf, _K_LOOP, e - x, xd, gain)
+        force = gain * max(x, 0.0) ** 1.5
+        e = mpc.solve(e, force, effective_stiffness(k_ekf, _K_LOOP), 5.0, _T, None, plant)
+        for _ in range(sub):
+            acc = w * w * (e - x) - 2.0 * w * xd - gain * max(x, 0.0) ** 1.5 / mass
+            xd += h * acc
+            x += h * xd
+        forces.append(gain * max(x, 0.0) ** 1.5)
+    return np.array(forces)
+
+
+def test_the_disturbance_is_bounded_and_forgotten_off_the_surface() -> None:
+    # The approach's impact on the drawn wood (123 N for a period) put +14 N into the offset-free
+    # MPC's disturbance; the tool bounced off, the sensor read 0, the disturbance stayed, and the
+    # model saw F_d where there was none: the demand backed off for the whole crossing.
+    from teleop.control.force_laws import InnerLoopState
+
+    config = MpcConfig(inner_loop_model="second_order", disturbance_gain=0.3)
+    mpc, k = MpcSolver(config), 1e5
+    e = 5.0 / effective_stiffness(k, _K_LOOP)
+    for _ in range(5):  # pressing 5 N, as the model says
+        plant = InnerLoopState(k, _K_LOOP, 5.0 / _K_LOOP, 0.0)
+        e = mpc.solve(e, 5.0, effective_stiffness(k, _K_LOOP), 5.0, _T, None, plant)
+    plant = InnerLoopState(k, _K_LOOP, 5.0 / _K_LOOP, 0.0)
+    e = mpc.solve(e, 120.0, effective_stiffness(k, _K_LOOP), 5.0, _T, None, plant)  # the impact
+    assert 0.0 < mpc.disturbance_n <= config.disturbance_limit_share * 5.0 + 1e-12
+    off = InnerLoopState(k, _K_LOOP, 0.0, 0.0)  # bounced off: no force, the tool at the demand
+    after = mpc.solve(e, 0.0, effective_stiffness(k, _K_LOOP), 5.0, _T, None, off)
+    assert mpc.disturbance_n == 0.0 and after > e  # it presses back in

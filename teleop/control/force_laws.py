@@ -80,7 +80,15 @@ class MpcConfig:
         model_stiffness_cap_n_per_m: k in the second-order model is at most this (a rigid
             contact's 1e7 N/m would make the model ring at ~300 Hz, which the plant does not).
         disturbance_gain: offset-free MPC: a constant force disturbance d added to the
-            prediction, d += gain (F - F_predicted) each period (0: off).
+            prediction, d += gain (F - F_predicted) each period (0: off); reset to 0 while the
+            sensor reads no force.
+        disturbance_limit_share: |d| <= this share of F_d.
+        rigid_above_cap: the second-order model takes a k above the cap as rigid (the tool held
+            on the surface, the force the loop's spring at once) instead of as the cap's spring,
+            which lags the plant's instant response and rang at the speed bound on wood.
+        model_stiffness: the second-order model's contact stiffness: "ekf" (the EKF's), or
+            "hertz": eq 11's tangent for the material under the tool at the measured force
+            (the Hertz model CFE reads; the EKF's where no material is known yet).
     """
 
     horizon: int = 10
@@ -95,6 +103,13 @@ class MpcConfig:
     loop_damping_ratio: float = 1.0
     model_stiffness_cap_n_per_m: float = 2.0e5
     disturbance_gain: float = 0.0
+    disturbance_limit_share: float = 0.25
+    rigid_above_cap: bool = True
+    model_stiffness: str = "hertz"
+
+    def __post_init__(self) -> None:
+        if self.model_stiffness not in ("ekf", "hertz"):
+            raise ValueError(f"MpcConfig.model_stiffness {self.model_stiffness!r}: ekf or hertz")
 
 
 @dataclass(frozen=True)
@@ -176,14 +191,22 @@ class MpcSolver:
         c = self.config
         n = c.horizon
         if c.inner_loop_model == "second_order" and plant is not None:
-            G, g, e_zero, k_eff = _second_order_response(c, plant, e0, force_n, period_s)
+            G, g, e_zero, k_eff = _second_order_response(c, plant, e0, force_n, period_s, desired_n)
         else:
             G, g, e_zero = _lag_response(c, e0, force_n, k_eff, period_s)
         if c.disturbance_gain > 0.0:
             # The model's miss on this period's force, integrated: a static error the model does
             # not have (the joint loop's) no longer leaves an offset.
-            if self._predicted_n is not None and force_n > 0.0:
+            if force_n <= 0.0:
+                # Off the surface there is no contact offset to carry: a disturbance kept from
+                # the contact (the approach's impact put +14 N in it on the drawn wood) would make
+                # the model see F_d where there is no force, and the demand backed off for good.
+                self.disturbance_n = 0.0
+            elif self._predicted_n is not None:
                 self.disturbance_n += c.disturbance_gain * (force_n - self._predicted_n)
+                # An impact's miss (tens of N for one period) is not a static error: bounded.
+                limit = c.disturbance_limit_share * desired_n
+                self.disturbance_n = min(max(self.disturbance_n, -limit), limit)
             g = g + self.disturbance_n
         D = np.eye(n) - np.eye(n, k=-1)  # e_j - e_{j-1}, with e_0 fixed
         d0 = np.zeros(n)
@@ -268,12 +291,14 @@ class InnerLoopState:
         loop_stiffness_n_per_m: k_loop = m w^2 along the normal.
         loop_error_m: the demand's depth less the tool's (along the normal).
         depth_rate_m_s: the tool's depth rate (into the surface).
+        hertz_gain: K of eq 11 for the material under the tool (inf: rigid; nan: unknown).
     """
 
     contact_stiffness_n_per_m: float
     loop_stiffness_n_per_m: float
     loop_error_m: float
     depth_rate_m_s: float
+    hertz_gain: float = float("nan")
 
 
 def _lag_response(
@@ -313,13 +338,28 @@ def inner_loop_matrices(
 
 
 def _second_order_response(
-    c: MpcConfig, plant: InnerLoopState, e0: float, force_n: float, period_s: float
+    c: MpcConfig,
+    plant: InnerLoopState,
+    e0: float,
+    force_n: float,
+    period_s: float,
+    desired_n: float = 0.0,
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], float, float]:
     """F = G e + g over the horizon by the inner loop against the contact's spring; the
     surface's depth in the demand's coordinates; the series stiffness."""
     n = c.horizon
     k_loop = plant.loop_stiffness_n_per_m
     k = plant.contact_stiffness_n_per_m
+    if c.model_stiffness == "hertz" and not math.isnan(plant.hertz_gain):
+        # Eq 11's Hertz law of the material under the tool (the model CFE reads), its tangent
+        # dF/dd = 1.5 K^(2/3) F^(1/3) at the measured force (at least a tenth of F_d, where the
+        # tangent of an unloaded contact would vanish); a rigid material (K = inf) is rigid.
+        if not math.isfinite(plant.hertz_gain):
+            return _rigid_response(c, plant, e0, force_n)
+        f_ref = max(force_n, 0.1 * desired_n)
+        k = 1.5 * plant.hertz_gain ** (2.0 / 3.0) * f_ref ** (1.0 / 3.0)
+    if c.rigid_above_cap and k > c.model_stiffness_cap_n_per_m and math.isfinite(k):
+        return _rigid_response(c, plant, e0, force_n)
     k = min(k, c.model_stiffness_cap_n_per_m) if k > 0 and math.isfinite(k) else k_loop
     Ad, Bd = inner_loop_matrices(c, k, k_loop, period_s)
     # The tool is loop_error short of the demand; the surface F / k above the tool (eq 14's
@@ -340,6 +380,21 @@ def _second_order_response(
             G[j, i] = k * impulse[j - i]
     g = k * free - G.sum(axis=1) * surface
     return G, g, surface, effective_stiffness(k, k_loop)
+
+
+def _rigid_response(
+    c: MpcConfig, plant: InnerLoopState, e0: float, force_n: float
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], float, float]:
+    """`_second_order_response` for a contact stiffer than the period resolves (the loop's
+    singular limit): the tool stays on the surface and presses with the loop's spring at once,
+    F_j = k_loop (e_j - surface), the surface where the tool is (eq 14's force estimate: the
+    measured force is the loop's, so the tool sits F / k_loop short of the demand)."""
+    n = c.horizon
+    k_loop = plant.loop_stiffness_n_per_m
+    surface = e0 - max(force_n, 0.0) / k_loop
+    G = k_loop * np.eye(n)
+    g = np.full(n, -k_loop * surface)
+    return G, g, surface, k_loop
 
 
 @dataclass(frozen=True)

@@ -382,7 +382,11 @@ def _amendment(
             # The inner-loop model's start (the engine's asynchronous MPC poses the lag model's
             # problem only: it takes `MpcSolver.solve`'s first six arguments).
             plant = InnerLoopState(
-                inp.stiffness_n_per_m, inp.loop_stiffness_n_per_m, loop_error_m, inp.depth_rate_m_s
+                inp.stiffness_n_per_m,
+                inp.loop_stiffness_n_per_m,
+                loop_error_m,
+                inp.depth_rate_m_s,
+                inp.hertz_gain,
             )
             new_depth = mpc.solve(*args, plant)
         else:
