@@ -25,23 +25,37 @@ LAWS = {m: law_for(get_material(m), 0.025, 0.005) for m in ("wood", "foam", "spo
 
 
 def _blas_sums_in_order_with_fma() -> bool:
-    """Whether numpy's small gemm rounds as the kernel assumes (OpenBLAS's Haswell kernels, this
-    project's hosts); elsewhere the two agree to rounding only, as the golden replays do."""
+    """Whether numpy's BLAS rounds as the kernel's hand-written sums assume: the small gemm in
+    order with one fma per term, the transposed gemv (S.T @ force) in order without fma, and
+    ddot of 3 in order (OpenBLAS's Haswell kernels, the AMD hosts). Elsewhere (e.g. its SkylakeX
+    kernels on an AVX-512 Xeon, whose dgemv_t rounds otherwise) they agree to rounding only."""
     rng = np.random.default_rng(0)
-    A, B = rng.normal(size=(3, 6)), rng.normal(size=(6, 6))
-    return bool(np.array_equal(kernel._gemm(A, B), A @ B))
+    for _ in range(50):
+        A, B = rng.normal(size=(3, 6)), rng.normal(size=(6, 6))
+        if not np.array_equal(kernel._gemm(A, B), A @ B):
+            return False
+        f = rng.normal(size=3)
+        in_order = [A[0, j] * f[0] + A[1, j] * f[1] + A[2, j] * f[2] for j in range(6)]
+        if not np.array_equal(np.array(in_order), A.T @ f):
+            return False
+        if kernel._dot3(f, B[0, :3].copy()) != float(f @ B[0, :3]):
+            return False
+    return True
 
 
 EXACT = _blas_sums_in_order_with_fma()
 
 
 def _same(a: object, b: object) -> None:
-    """Equal bit for bit (or to 1e-12 relative where numpy's BLAS rounds otherwise)."""
+    """Equal bit for bit (or to 1e-9 relative where numpy's BLAS rounds otherwise)."""
     x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     if EXACT:
         np.testing.assert_array_equal(x, y)
     else:
-        np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-15)
+        # A last-bit difference in S.T @ force passes through the implicit Kelvin-Voigt solve
+        # and the friction sweeps, which amplify it (measured on an AVX-512 Xeon: 5.5e-11
+        # relative on the sponge); a wrong formula differs in the leading digits.
+        np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-12)
 
 
 def test_hypot_is_cpythons_not_libms() -> None:
