@@ -251,7 +251,7 @@ def test_the_loop_model_reads_the_hertz_stiffness_of_the_material_under_the_tool
     # Still on the wood the EKF read 1.8e5 N/m (under the cap): with its stiffness the model
     # rang as above; eq 11's tangent for wood (E 0.8 GPa) is rigid for the model.
     wood = hertz_gain(0.8e9 / (1 - 0.3**2), 0.025)
-    config = MpcConfig(inner_loop_model="second_order")
+    config = MpcConfig(inner_loop_model="second_order", model_stiffness="hertz")
     assert np.abs(_press_rigid(config, 1.8e5, wood)[50:] - 5.0).max() < 0.01
     ekf = replace(config, model_stiffness="ekf")
     assert _press_rigid(ekf, 1.8e5, wood)[50:].std() > 0.5

@@ -88,7 +88,11 @@ class MpcConfig:
             which lags the plant's instant response and rang at the speed bound on wood.
         model_stiffness: the second-order model's contact stiffness: "ekf" (the EKF's), or
             "hertz": eq 11's tangent for the material under the tool at the measured force
-            (the Hertz model CFE reads; the EKF's where no material is known yet).
+            (the Hertz model CFE reads; the EKF's where no material is known yet). "hertz"
+            crossed worse (15 N wood|gel 4.5 vs 1.1 N, 5 N sponge SD 0.80 vs 0.36 N, seed 0):
+            past an edge the tool presses the rigid corner and the next slab at once, the
+            sensor names the slab carrying more force, and the slab's law is the wrong model
+            there, where the EKF's estimate of what the tool feels is not.
     """
 
     horizon: int = 10
@@ -105,7 +109,7 @@ class MpcConfig:
     disturbance_gain: float = 0.0
     disturbance_limit_share: float = 0.25
     rigid_above_cap: bool = True
-    model_stiffness: str = "hertz"
+    model_stiffness: str = "ekf"
 
     def __post_init__(self) -> None:
         if self.model_stiffness not in ("ekf", "hertz"):
