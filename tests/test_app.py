@@ -149,3 +149,18 @@ def test_the_renderer_the_page_reports_picks_the_visuals(bare_app) -> None:
     wait_until(lambda: app.view.visuals == "full", 60, "the full visuals on request")
     assert app.view.robot_switches == 3
     wait_until(lambda: "drawn: full" in app.panels.visuals_md.content, 10, "the Display line")
+
+
+def test_the_graphics_loop_keeps_its_grid_when_wake_ups_are_late() -> None:
+    """Each wake-up 3 ms late: the deadlines stay on the 60 Hz grid (a period from the frame's
+    start, the old rule, drifts to 50.7 Hz); a frame longer than a period drops, never bursts."""
+    from web.app import next_frame_deadline
+
+    period, late = 1 / 60, 0.003
+    deadline, old = 0.0, 0.0
+    for _ in range(600):
+        deadline = next_frame_deadline(deadline, deadline + late, period)
+        old = old + late + period
+    assert deadline == pytest.approx(600 * period)
+    assert 600 / old < 51.0  # the ablation: the rule the loop had
+    assert next_frame_deadline(0.0, 0.05, period) == 0.05  # 3 periods late: one frame, at once

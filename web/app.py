@@ -547,6 +547,7 @@ class TeleopApp:
         period = 1.0 / self.graphics_target_hz
         last_sent = last_plot = last_status = 0.0
         frames, window_start = 0, time.monotonic()
+        deadline = window_start
         snap: EngineSnapshot | None = None
         while not self._stop.is_set():
             now = time.monotonic()
@@ -575,7 +576,8 @@ class TeleopApp:
             if now - window_start >= 1.0:
                 self.graphics_hz = frames / (now - window_start)
                 frames, window_start = 0, now
-            last_sent = self._wait_for_frame(now + period, last_sent)
+            deadline = next_frame_deadline(deadline, time.monotonic(), period)
+            last_sent = self._wait_for_frame(deadline, last_sent)
 
     def _wait_for_frame(self, deadline: float, last_sent: float) -> float:
         """Sleeps until `deadline`, forwarding each drag the moment it arrives (a drag need not
@@ -650,6 +652,14 @@ class TeleopApp:
         with contextlib.redirect_stdout(sys.stderr):
             self.server.stop()
         self.engine.stop()
+
+
+def next_frame_deadline(deadline: float, now: float, period: float) -> float:
+    """The graphics loop's next deadline: one period after the last one, so a late wake-up is
+    made up by a shorter wait (waiting a period from each frame's start ran the 60 Hz loop at
+    50-56 Hz on the loaded VM: every sleep's overshoot added up); a frame that ran past the
+    next deadline starts a new grid at `now` (missed frames are dropped, never run in a burst)."""
+    return max(deadline + period, now)
 
 
 def _median(values: deque[float]) -> float:
