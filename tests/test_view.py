@@ -62,3 +62,55 @@ def test_the_probe_lowers_the_pixel_ratio_only_where_the_page_is_light() -> None
     assert "if((true)" in renderer_probe_html("light")
     assert "if((false)" in renderer_probe_html("full")
     assert "swiftshader" in renderer_probe_html("auto")
+
+
+def test_a_still_scene_pushes_nothing_to_the_page() -> None:
+    """A snapshot that only jitters in its last digits sends no node updates (each would make
+    the page render for 250 ms); a visible move sends them. Ablation: with no tolerance the
+    jitter is pushed every frame."""
+    import contextlib
+    import sys
+    from dataclasses import replace
+
+    import viser
+
+    from teleop.config import Config
+    from teleop.engine import EngineSnapshot
+    from web import drawing
+    from web.browser import free_port
+    from web.drawing import SceneView
+
+    with contextlib.redirect_stdout(sys.stderr):
+        server = viser.ViserServer(host="127.0.0.1", port=free_port())
+    try:
+        view = SceneView(server, Config(), lambda event: None, "light")
+        rng = np.random.default_rng(0)
+        at = np.array([0.4, 0.0, 0.3])
+
+        def snap(offset_m: float) -> EngineSnapshot:
+            jitter = 1e-9 * rng.standard_normal(3)
+            where = at + offset_m + jitter
+            return replace(
+                EngineSnapshot(),
+                handle_world_m=where,
+                tool_world_m=where,
+                master_target_world_m=where,
+                feedback_force_n=1e-6 * rng.standard_normal(3),
+            )
+
+        view.draw(snap(0.0))
+        first = view.scene_pushes
+        for _ in range(20):
+            view.draw(snap(0.0))
+        assert first > 0 and view.scene_pushes == first
+        view.draw(snap(0.01))  # 1 cm: handle, feedback, normal and offset move
+        assert view.scene_pushes == first + 4
+        original, drawing.DRAW_EPS_M = drawing.DRAW_EPS_M, 0.0
+        try:
+            view.draw(snap(0.01))
+            assert view.scene_pushes >= first + 8
+        finally:
+            drawing.DRAW_EPS_M = original
+    finally:
+        with contextlib.redirect_stdout(sys.stderr):
+            server.stop()

@@ -30,6 +30,11 @@ FRAME_FILL = 0.8
 # Joint changes smaller than this are not drawn (0.1 mm at a metre's reach): a robot at rest
 # costs the graphics loop nothing (the URDF's update is most of a frame's CPU time).
 DRAW_EPS_RAD = 1e-4
+# Handle, arrows and lines that moved less than this (0.1 mm; 0.01 N of force at the arrows'
+# 1 cm/N) are not pushed. Every push makes the page render for 250 ms, and on software WebGL
+# a frame costs ~100 ms of CPU: a snapshot's last-digit jitter kept a still scene rendering.
+DRAW_EPS_M = 1e-4
+_NOTHING_SHOWN = np.zeros(0)  # no node value has this shape
 
 
 def is_software_renderer(renderer: str) -> bool:
@@ -146,6 +151,8 @@ class SceneView:
         self.visuals = visuals
         self.robot_switches = 0  # times the robot was drawn again for a new visual mode
         self.robot_updates = 0  # frames that moved the robot's links
+        self.scene_pushes = 0  # handle, arrow and line updates sent to the page
+        self._pushed: dict[str, npt.NDArray[np.float64]] = {}  # what each node last showed
         self._drawn_q: npt.NDArray[np.float64] | None = None
         self._on_drag = on_drag
         self._urdf: ViserUrdf | None = None
@@ -158,6 +165,7 @@ class SceneView:
         """Draws the robot at home, the table, the preset's objects, the gizmo and the arrows
         (again after a robot or preset change)."""
         self.material_set = config.scene.material_set
+        self._pushed = {}  # new nodes: the next draw pushes everything
         robot = load_robot(config.robot)
         self.robot = robot
         self.anchor = tool_pose(robot, robot.home_q_rad).translation.copy()
@@ -351,21 +359,40 @@ class SceneView:
                 self._urdf.update_cfg(q)
                 self._drawn_q = np.array(q, dtype=float)
                 self.robot_updates += 1
-        handle_world = snap.handle_world_m
-        self.handle.position = tuple(handle_world)
+        handle_world = np.asarray(snap.handle_world_m, dtype=float)
+        if self._moved("handle", handle_world):
+            self.handle.position = tuple(handle_world)
         point, force = snap.contact_point_world_m, snap.contact_force_world_n
-        self.contact_arrow.points = np.array(
-            [[point, point + 0.01 * force]] if snap.in_contact else [[point, point]]
-        )
+        # Out of contact the arrow has no length: where it sits is not drawn, so not pushed.
+        contact = np.array([[point, point + 0.01 * force]] if snap.in_contact else [[point, point]])
+        if self._moved("contact", contact if snap.in_contact else np.zeros((1, 2, 3))):
+            self.contact_arrow.points = contact
         feedback = snap.feedback_force_n
-        self.feedback_arrow.points = np.array([[handle_world, handle_world + 0.01 * feedback]])
+        arrow = np.array([[handle_world, handle_world + 0.01 * feedback]])
+        if self._moved("feedback", arrow):
+            self.feedback_arrow.points = arrow
         # The assist's predicted normal (into the surface), 5 cm long, from the tool's centre.
         tool = snap.tool_world_m
-        self.normal_arrow.points = np.array([[tool, tool + 0.05 * snap.predicted_normal]])
+        normal = np.array([[tool, tool + 0.05 * snap.predicted_normal]])
+        if self._moved("normal", normal):
+            self.normal_arrow.points = normal
         # The offset between the operator's target and the handle it pulls: contact pushes the
         # handle off the target (with a device master), and this line shows by how much.
-        self.offset_line.points = np.array([[snap.master_target_world_m, handle_world]])
+        offset = np.array([[snap.master_target_world_m, handle_world]])
+        if self._moved("offset", offset):
+            self.offset_line.points = offset
         if snap.faulted:
             self.fault_ghost.position = tuple(snap.fault_pose_world_m)
         if self.fault_ghost.visible != snap.faulted:
             self.fault_ghost.visible = snap.faulted
+
+    def _moved(self, key: str, value: npt.NDArray[np.float64]) -> bool:
+        """Whether a node's new value differs from what the page shows by more than
+        `DRAW_EPS_M` (then it is taken as shown: the caller pushes it)."""
+        last = self._pushed.get(key, _NOTHING_SHOWN)
+        # nan compares as moved (<= is False): a nan is pushed, not hidden as unchanged
+        if last.shape == value.shape and np.abs(value - last).max() <= DRAW_EPS_M:
+            return False
+        self._pushed[key] = np.array(value, dtype=float)
+        self.scene_pushes += 1
+        return True
