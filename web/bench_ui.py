@@ -41,6 +41,11 @@ def _sample_ages(app: TeleopApp, stop: threading.Event, ages: list[float]) -> No
         ages.append(app.engine.snapshot().mpc_plan_age_ms)
 
 
+def _page_metrics(cdp: Any) -> dict[str, float]:
+    """Chromium's counters for the page (CDP Performance.getMetrics: TaskDuration, s, ...)."""
+    return {m["name"]: float(m["value"]) for m in cdp.send("Performance.getMetrics")["metrics"]}
+
+
 def run_ui_bench(
     robot: str = "panda",
     seconds: float = 10.0,
@@ -72,9 +77,11 @@ def run_ui_bench(
         {"engine": {"rate_hz", "period_error_us": {"p50", "p99", "max"}, "late_share",
          "dropped_ticks", "scheduler"}, "mpc": {"worker", "solves", "plan_age_ms": {"p50",
          "p99", "samples"}} (session "full"), "graphics_hz", "frame_work_ms" (the loop's
-         median frame cost), "browser_fps", "visuals", "renderer", "drag_latency_ms": {"p50",
-         "p99", "samples", "per_s"}, "drags_forwarded", "foxglove_frames" (None when off),
-         "seconds", "robot", "session"}.
+         median frame cost), "browser_fps", "page_main_busy": {"tasks", "script"} (the share of
+         the drag's wall time the page's main thread ran tasks, and JavaScript in them),
+         "scene_pushes_per_s" (robot, handle, arrow and line updates sent), "visuals",
+         "renderer", "drag_latency_ms": {"p50", "p99", "samples", "per_s"}, "drags_forwarded",
+         "foxglove_frames" (None when off), "seconds", "robot", "session"}.
     """
     from playwright.sync_api import sync_playwright
 
@@ -93,9 +100,7 @@ def run_ui_bench(
     mpc = controller.mode == "hybrid_force" and controller.hybrid.force_law == "mpc"
     window = max(2000, round(seconds * 1000))
     engine = EngineConfig(stats_window=window, realtime_priority=fifo, mpc_worker=mpc_worker)
-    app = TeleopApp(
-        config, engine, graphics_hz=graphics_hz, foxglove_port=0 if foxglove else None
-    )
+    app = TeleopApp(config, engine, graphics_hz=graphics_hz, foxglove_port=0 if foxglove else None)
     ages: list[float] = []
     try:
         with sync_playwright() as pw, tempfile.TemporaryDirectory() as profile:
@@ -114,6 +119,12 @@ def run_ui_bench(
                 "() => { window.__frames = 0; const f = () => { window.__frames++; "
                 "requestAnimationFrame(f); }; requestAnimationFrame(f); }"
             )
+            # The page's main thread: the share of wall time it ran tasks (1.0: never idle, so
+            # pointer moves wait), and what the server pushed to the scene meanwhile.
+            cdp = context.new_cdp_session(page)
+            cdp.send("Performance.enable")
+            metrics_before = _page_metrics(cdp)
+            pushes_before = app.view.scene_pushes + app.view.robot_updates
             page.mouse.move(x0, y0)
             page.mouse.down()
             stop = threading.Event()
@@ -132,6 +143,8 @@ def run_ui_bench(
                 time.sleep(max(0.0, start + k / MOUSE_HZ - time.monotonic()))
             snap = app.engine.snapshot()
             elapsed_s = time.monotonic() - start
+            pushes = app.view.scene_pushes + app.view.robot_updates - pushes_before
+            metrics = _page_metrics(cdp)
             frame_work = sorted(app.frame_work_ms)
             stop.set()
             if mpc:
@@ -164,6 +177,11 @@ def run_ui_bench(
         "drag_events": app.drag_events,
         "drags_forwarded": forwarded,
         "browser_fps": round(browser_fps, 1),
+        "page_main_busy": {
+            key: round((metrics[name] - metrics_before[name]) / elapsed_s, 3)
+            for key, name in (("tasks", "TaskDuration"), ("script", "ScriptDuration"))
+        },
+        "scene_pushes_per_s": round(pushes / elapsed_s, 1),
         "visuals": drawn,
         "renderer": renderer,
         "stream_delay": stream_delay,
