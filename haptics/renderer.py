@@ -529,7 +529,11 @@ class HapticRenderer:
     def __init__(self, params: RendererParams) -> None:
         self.params = params
         self.state = RendererState()
-        # The feedback chain's kernel once (numba compiles it, or loads its cache): no tick waits.
+        # The tick's kernels once (numba compiles them, or loads its cache: ~0.07-0.1 s for the
+        # finite check, which the first ticks used to pay), with the types a tick passes: the
+        # contact record's normal is read-only, the hand's velocity at times too.
+        _sum_of_squares(np.zeros(6), np.zeros(7), np.zeros(3), _ZERO3)
+        _sum_of_squares(np.zeros(6), np.zeros(7), _ZERO3, _ZERO3)
         lp = params.lowpass
         z = None if lp is None else lowpass_init(lp)
         _shaped_feedback(params, PassivityState(), z, np.zeros(3), 1.0, np.zeros(3))
