@@ -113,7 +113,18 @@ def _clamp_box(
     px, py, pz = x.tolist()
     if -hx <= px <= hx and -hy <= py <= hy and -hz <= pz <= hz:
         return x
-    return np.clip(x, (-hx, -hy, -hz), (hx, hy, hz))
+    # np.clip on floats, without its ~5 us of argument conversion (the handle rests on the
+    # box's wall in a press).
+    return np.array((_clip(px, -hx, hx), _clip(py, -hy, hy), _clip(pz, -hz, hz)), dtype=float)
+
+
+def _clip(v: float, lo: float, hi: float) -> float:
+    """np.clip's rule for one float, tie and NaN included: NaN stays, else max then min, each
+    taking the bound unless `v` is strictly inside it."""
+    if v != v:
+        return v
+    v = v if v > lo else lo
+    return v if v < hi else hi
 
 
 @fast_init
