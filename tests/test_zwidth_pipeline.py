@@ -72,9 +72,11 @@ def test_a_decaying_contact_is_stable_and_a_growing_or_kept_one_is_not() -> None
     amps_dec, works_dec = decaying
     assert pipeline_verdict(amps_kept, [0.0] * N_WINDOWS, INJECTED_J, False, False)
     assert pipeline_verdict(amps_dec, [works_dec[0]] * N_WINDOWS, INJECTED_J, False, False)
-    # A decaying bounce halving per window ends a stable poke; one that is kept does not.
-    halving = [8e-4, 4e-4, 2e-4, 1e-4]
-    assert not pipeline_verdict(halving, [0.0] * 4, INJECTED_J, False, True)
+    # A bounce dying faster than halving per window (0.45 a window) ends a stable poke; one that
+    # is kept does not. (Exactly halving is the threshold itself: its fitted ratio is 0.5 to the
+    # last bit, 0.5000000000000006 with an AVX-512 host's BLAS, so it cannot be a test case.)
+    dying = [8e-4, 3.6e-4, 1.62e-4, 7.29e-5]
+    assert not pipeline_verdict(dying, [0.0] * 4, INJECTED_J, False, True)
     assert pipeline_verdict([8e-4, 6e-4, 5e-4, 4e-4], [0.0] * 4, INJECTED_J, False, True)
     assert pipeline_verdict(amps_dec, works_dec, INJECTED_J, True, False)  # a blow-up
 
