@@ -137,10 +137,43 @@ def test_seed000_palpation_follows_the_muscle(tmp_path) -> None:
     relaxed, contracted, back = (p["estimate_n_per_m"] for p in result["phases"])
     assert contracted > 4 * relaxed and back == pytest.approx(relaxed, rel=0.2)
     assert all(p["settle_s"] < 0.5 for p in result["phases"][1:])
-    # Each change is ramped over 0.2 s under the force controller (issue 18): the contraction's
-    # peak stays under twice the 5 N press (8.7 N here; an instant switch at constant depth
-    # peaks at 16.1 N, so this fails if the ramp becomes a no-op).
-    assert result["ramp_s"] == 0.2 and result["phases"][1]["peak_force_n"] < 10.0
+    # Each change is ramped over 0.2 s under the EKF-scheduled force loop (issue 18): the press
+    # holds within PALPATION_PEAK_BOUND_N (6.20 N here, 48 ms over 5.5 N; the impedance law it
+    # replaced peaked at 8.7 N, an instant switch at 29.6 N).
+    assert result["ramp_s"] == 0.2
+    assert all(p["peak_force_n"] < PALPATION_PEAK_BOUND_N for p in result["phases"]), result
+    assert result["phases"][1]["time_over_band_s"] < 0.1
+
+
+# The palpation press's bound (issue 18 asks for constant force; 5 N + 30 %, stated honestly:
+# 10 % is not reached, the joint loop's lag leaves a 6.2 N peak).
+PALPATION_PEAK_BOUND_N = 6.5
+_PALPATION_TEST_PHASES = (
+    (0.0, "forearm_relaxed"),
+    (3.0, "forearm_contracted"),
+    (5.0, "forearm_relaxed"),
+)
+
+
+@pytest.mark.slow
+def test_seed000_palpation_press_needs_its_force_loop(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ablation: the same law with its gain fixed at the contracted muscle's stiffness (not the
+    EKF's) peaks over the bound at the contraction (7.36 N), so a no-op schedule fails here."""
+    import teleop.control.hybrid as hybrid
+    from teleop.control.force_laws import LawInput, LawState
+    from teleop.experiments.seed000 import run_palpation
+
+    scheduled = hybrid.gape_step
+    calls: list[float] = []
+
+    def fixed_gain(state: LawState, inp: LawInput, *args: float) -> tuple[LawState, float]:
+        calls.append(inp.stiffness_n_per_m)
+        return scheduled(state, replace(inp, stiffness_n_per_m=3000.0), *args)
+
+    monkeypatch.setattr(hybrid, "gape_step", fixed_gain)
+    result = run_palpation("panda", _PALPATION_TEST_PHASES, end_s=5.5)
+    assert len(calls) > 1000  # the press ran on this law
+    assert result["phases"][1]["peak_force_n"] > PALPATION_PEAK_BOUND_N, result["phases"]
 
 
 def test_000_eq9_impedance_with_the_estimated_stiffness_by_hand() -> None:

@@ -17,7 +17,8 @@ on wood), so the estimate is also checked against the law's secant stiffness at 
 Palpation (000 Fig 7): a forearm-like block under a constant 5 N press, its muscle changing
 between relaxed (20 kPa) and contracted (120 kPa) every 6 s, each change over 0.2 s; the
 estimate follows each change and returns on relaxation. The filter's random walk is wider here
-(1 % a tick) so it can follow.
+(1 % a tick) so it can follow. The press is held by 000 method (ii)'s force control, its gain
+scheduled by the EKF's stiffness (`PALPATION_HYBRID`).
 """
 
 from __future__ import annotations
@@ -420,6 +421,36 @@ PALPATION_END_S = 32.0
 # over this time, under the force controller's constant press (an instant switch at constant
 # depth spiked the force to 30 N, six times the press).
 PALPATION_RAMP_S = 0.2
+# The press's force loop: 000 method (ii)'s force control on the measured force with its gain
+# scheduled by the EKF's stiffness (eq 9 at rest, F_p = K_+ x~ with eq 8's K_+, inverted: the
+# demand moves e += (T / tau) (F_d - F) / k_eff, `force_laws.gape_step`, k_eff = K_+ in series
+# with the joint loop's stiffness), the F/T sensor's force and the EKF's K_+ from the joints and
+# the torques. Holding 5 N while the muscle stiffens 6x over 0.2 s takes the depth back ~6 mm at
+# up to ~47 mm/s, so the demand's speed limit is 0.1 m/s (the default 0.02 m/s held the
+# contraction's peak at 18.4 N). On the test schedule (3 s relaxed, 2 s contracted, 2 s
+# relaxed) tau = 8 / 5 / 4 ms peaked at 6.50 / 6.20 / 6.14 N (20 / 10 ms, with 001's normal
+# prediction still on: 9.2 / 6.7 N); 5 ms kept (T / tau = 0.8, off the 4 ms period's dead-beat).
+# What is left is the joint loop's lag (15 Hz), which this law does not model. The schedule
+# itself matters less than the loop's speed: the gain frozen at the contracted muscle's 3000 N/m
+# peaks at 7.36 N, frozen at the relaxed 561 N/m at 6.20 N (as scheduled; the 6x gain on the
+# contracted muscle stayed stable here). The normal stays -z (000 presses along z; 001's normal
+# prediction read the slip after an instant switch as a tilt and held 6 N).
+PALPATION_HYBRID: dict[str, Any] = {
+    "force_law": "gape",
+    "gape_time_constant_s": 0.005,
+    "max_amendment_speed_m_s": 0.1,
+    "normal_smoothing": 0.0,
+}
+# The band the press is to hold: a phase's time over 1.1 x the press is reported with its peak.
+PALPATION_BAND = 1.1
+
+
+def _palpation_config(robot: str, material: str) -> Config:
+    """The palpation's press: `_config` at 5 N with `PALPATION_HYBRID`'s force loop."""
+    base = _config(robot, material, PALPATION_FORCE_N)
+    hybrid = replace(base.teleop.controller.hybrid, **PALPATION_HYBRID)
+    controller = replace(base.teleop.controller, hybrid=hybrid)
+    return replace(base, teleop=replace(base.teleop, controller=controller))
 
 
 def run_palpation(
@@ -436,7 +467,8 @@ def run_palpation(
         {"phases": [{"start_s", "end_s", "material", "simulated_stiffness_n_per_m",
         "estimate_n_per_m" (median of the phase's last 2 s), "relative_error",
         "settle_s" (from the change's start to within 20 % of the phase's stiffness),
-        "peak_force_n" (the phase's largest contact force)}], "follows": bool, "ramp_s",
+        "peak_force_n" (the phase's largest contact force), "time_over_band_s" (its time over
+        `PALPATION_BAND` x the press)}], "follows": bool, "ramp_s", "band_n",
         "plots": [PATHS], ...}.
     """
     if not phases or phases[0][0] != 0.0 or end_s <= phases[-1][0]:
@@ -449,7 +481,7 @@ def run_palpation(
             f"seed000-palpation: ramp_s={ramp_s} must be >= 0 and shorter than every phase"
         )
     model = load_robot(RobotConfig(name=robot))
-    config = _config(robot, phases[0][1], PALPATION_FORCE_N)
+    config = _palpation_config(robot, phases[0][1])
     series = _press_and_estimate(
         model,
         config,
@@ -462,6 +494,7 @@ def run_palpation(
     t, k = series["t_s"], series["k"]
     rows: list[dict[str, Any]] = []
     bounds = [*(p[0] for p in phases), end_s]
+    band_n = PALPATION_BAND * PALPATION_FORCE_N
     for (start, material), end in zip(phases, bounds[1:], strict=True):
         sim = simulated_stiffness_n_per_m(config, material, model.tool_radius_m)
         assert sim is not None, f"seed000-palpation: {material} is not a soft material"
@@ -480,6 +513,8 @@ def run_palpation(
                 "relative_error": abs(estimate - sim) / sim,
                 "settle_s": float(first),
                 "peak_force_n": float(series["force_n"][in_phase].max(initial=0.0)),
+                "time_over_band_s": float(np.count_nonzero(series["force_n"][in_phase] > band_n))
+                * config.scene.dt_s,
             }
         )
     result: dict[str, Any] = {
@@ -487,6 +522,7 @@ def run_palpation(
         "robot": robot,
         "press_force_n": PALPATION_FORCE_N,
         "ramp_s": ramp_s,
+        "band_n": band_n,
         "phases": rows,
         "follows": all(r["relative_error"] < 0.2 for r in rows[1:]),
         "plots": [],
@@ -535,6 +571,12 @@ def format_palpation_table(result: dict[str, Any]) -> str:
             f"  {ph['start_s']:5.1f}-{ph['end_s']:5.1f} s {ph['material']:<20} k sim "
             f"{ph['simulated_stiffness_n_per_m']:7.0f}  est {ph['estimate_n_per_m']:7.0f} N/m"
             f"  ({100 * ph['relative_error']:.1f} %, within 20 % after {ph['settle_s']:.3f} s)"
+            f"  peak {ph['peak_force_n']:.2f} N"
+            + (
+                f", {ph['time_over_band_s']:.3f} s over {result['band_n']:g} N"
+                if "time_over_band_s" in ph
+                else ""
+            )
         )
     rows.append(f"  the estimate follows every change: {result['follows']}")
     rows += [f"  wrote {path}" for path in result["plots"]]
