@@ -431,11 +431,11 @@ PALPATION_RAMP_S = 0.2
 # relaxed) tau = 8 / 5 / 4 ms peaked at 6.50 / 6.20 / 6.14 N (20 / 10 ms, with 001's normal
 # prediction still on: 9.2 / 6.7 N); 5 ms kept (T / tau = 0.8, off the 4 ms period's dead-beat).
 # What is left is the joint loop's lag (15 Hz), which this law does not model (a 25 Hz joint
-# loop, not kept: 5.78 N). The schedule
-# itself matters less than the loop's speed: the gain frozen at the contracted muscle's 3000 N/m
-# peaks at 7.36 N, frozen at the relaxed 561 N/m at 6.20 N (as scheduled; the 6x gain on the
-# contracted muscle stayed stable here). The normal stays -z (000 presses along z; 001's normal
-# prediction read the slip after an instant switch as a tilt and held 6 N).
+# loop, not kept: 5.78 N). The schedule itself matters less than the loop's speed: the gain
+# frozen at the contracted muscle's 3000 N/m peaks at 7.36 N, frozen at the relaxed 561 N/m at
+# 6.20 N (as scheduled; the 6x gain on the contracted muscle stayed stable here). The normal
+# stays -z (000 presses along z; 001's normal prediction read the slip after an instant switch
+# as a tilt and held 6 N).
 PALPATION_HYBRID: dict[str, Any] = {
     "force_law": "gape",
     "gape_time_constant_s": 0.005,
