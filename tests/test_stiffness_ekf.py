@@ -138,7 +138,7 @@ def test_seed000_palpation_follows_the_muscle(tmp_path) -> None:
     assert contracted > 4 * relaxed and back == pytest.approx(relaxed, rel=0.2)
     assert all(p["settle_s"] < 0.5 for p in result["phases"][1:])
     # Each change is ramped over 0.2 s under the EKF-scheduled force loop (issue 18): the press
-    # holds within PALPATION_PEAK_BOUND_N (6.20 N here, 48 ms over 5.5 N; the impedance law it
+    # holds within PALPATION_PEAK_BOUND_N (6.25 N here, 50 ms over 5.5 N; the impedance law it
     # replaced peaked at 8.7 N, an instant switch at 29.6 N).
     assert result["ramp_s"] == 0.2
     assert all(p["peak_force_n"] < PALPATION_PEAK_BOUND_N for p in result["phases"]), result

@@ -428,12 +428,12 @@ PALPATION_RAMP_S = 0.2
 # the torques. Holding 5 N while the muscle stiffens 6x over 0.2 s takes the depth back ~6 mm at
 # up to ~47 mm/s, so the demand's speed limit is 0.1 m/s (the default 0.02 m/s held the
 # contraction's peak at 18.4 N). On the test schedule (3 s relaxed, 2 s contracted, 2 s
-# relaxed) tau = 8 / 5 / 4 ms peaked at 6.50 / 6.20 / 6.14 N (20 / 10 ms, with 001's normal
+# relaxed) tau = 8 / 5 / 4 ms peaked at 6.50 / 6.25 / 6.14 N (20 / 10 ms, with 001's normal
 # prediction still on: 9.2 / 6.7 N); 5 ms kept (T / tau = 0.8, off the 4 ms period's dead-beat).
 # What is left is the joint loop's lag (15 Hz), which this law does not model (a 25 Hz joint
 # loop, not kept: 5.78 N). The schedule itself matters less than the loop's speed: the gain
 # frozen at the contracted muscle's 3000 N/m peaks at 7.36 N, frozen at the relaxed 561 N/m at
-# 6.20 N (as scheduled; the 6x gain on the contracted muscle stayed stable here). The normal
+# 6.20 N (scheduled: 6.25 N; the 6x gain on the contracted muscle stayed stable here). The normal
 # stays -z (000 presses along z; 001's normal prediction read the slip after an instant switch
 # as a tilt and held 6 N).
 PALPATION_HYBRID: dict[str, Any] = {
