@@ -49,6 +49,10 @@ from teleop.events import SetMaterial
 from teleop.runtime import ManualClock
 
 NO_WORKER = EngineConfig(realtime_priority=False, scan_worker=False)
+# A bound on an engine's start (its first session, and with a scan surface its first scan)
+# against a hang, never a timing check: on a loaded 2-core host (load 11-14, the suite's two
+# workers beside other work) starts took over the product's 60 s default.
+START_S = 180.0
 
 # -- the schema ---------------------------------------------------------------------------------
 
@@ -494,7 +498,7 @@ def engine() -> Iterator[Engine]:
     # stall test's SIGSTOP is 1 s; the threshold's own logic is tested on a manual clock above.
     safety = replace(Config().teleop.safety, stall_threshold_s=0.5)
     config = replace(Config(), teleop=replace(Config().teleop, safety=safety))
-    with Engine(config, NO_WORKER) as e:
+    with Engine(config, NO_WORKER, start_timeout_s=START_S) as e:
         yield e
 
 
@@ -619,7 +623,7 @@ def test_an_obstacle_reaches_the_haptic_surface_without_blocking_the_engine() ->
     from teleop.events import AddObstacle
 
     config = replace(Config(), scene=replace(Config().scene, contact_surface="scan"))
-    with Engine(config, EngineConfig(realtime_priority=False)) as engine:
+    with Engine(config, EngineConfig(realtime_priority=False), start_timeout_s=START_S) as engine:
         assert engine.scan is not None and engine.scan.haptic  # the first scan, at start
         here = _here(engine)
         snap = _wait(engine, lambda s: s.surface_version == 1, "the first surface", target=here)
@@ -670,7 +674,7 @@ def test_the_normal_force_assist_holds_the_force_in_the_engine() -> None:
     # The target steps 5 cm down at once: a VM pause during the descent would hold the slave
     # above the block for good (see tests/_host.py). This test is of the assist.
     config = ignoring_host_pauses(Config())
-    with Engine(config, NO_WORKER) as engine:
+    with Engine(config, NO_WORKER, start_timeout_s=START_S) as engine:
         engine.send(
             Set(
                 {
