@@ -153,7 +153,6 @@ class SceneView:
         self.robot_updates = 0  # frames that moved the robot's links
         self.scene_pushes = 0  # handle, arrow and line updates sent to the page
         self._pushed: dict[str, npt.NDArray[np.float64]] = {}  # what each node last showed
-        self._drawn_q: npt.NDArray[np.float64] | None = None
         self._on_drag = on_drag
         self._urdf: ViserUrdf | None = None
         self._cloud_node: Any = None
@@ -268,7 +267,7 @@ class SceneView:
             scene.configure_default_lights(enabled=True, cast_shadow=True)
             scene.configure_environment_map()
         self._urdf.update_cfg(q_rad)
-        self._drawn_q = np.array(q_rad, dtype=float)
+        self._pushed["robot"] = np.array(q_rad, dtype=float)
 
     def set_visuals(self, visuals: str, q_rad: npt.NDArray[np.float64]) -> bool:
         """Draws the robot in `visuals` ("light" or "full"); returns whether it changed."""
@@ -353,46 +352,50 @@ class SceneView:
     def draw(self, snap: EngineSnapshot) -> None:
         """The scene nodes where the engine says things are (world frame: no mapping here)."""
         q = snap.joints_rad
-        if self._urdf is not None and snap.nq == self.robot.nq:
-            drawn = self._drawn_q
-            if drawn is None or drawn.shape != q.shape or np.abs(q - drawn).max() > DRAW_EPS_RAD:
-                self._urdf.update_cfg(q)
-                self._drawn_q = np.array(q, dtype=float)
-                self.robot_updates += 1
+        urdf = self._urdf
+        if urdf is not None and snap.nq == self.robot.nq and self._moved("robot", q, DRAW_EPS_RAD):
+            urdf.update_cfg(q)
+            self.robot_updates += 1
         handle_world = np.asarray(snap.handle_world_m, dtype=float)
-        if self._moved("handle", handle_world):
+        if self._pushes("handle", handle_world):
             self.handle.position = tuple(handle_world)
         point, force = snap.contact_point_world_m, snap.contact_force_world_n
         # Out of contact the arrow has no length: where it sits is not drawn, so not pushed.
         contact = np.array([[point, point + 0.01 * force]] if snap.in_contact else [[point, point]])
-        if self._moved("contact", contact if snap.in_contact else np.zeros((1, 2, 3))):
+        if self._pushes("contact", contact if snap.in_contact else np.zeros((1, 2, 3))):
             self.contact_arrow.points = contact
         feedback = snap.feedback_force_n
         arrow = np.array([[handle_world, handle_world + 0.01 * feedback]])
-        if self._moved("feedback", arrow):
+        if self._pushes("feedback", arrow):
             self.feedback_arrow.points = arrow
         # The assist's predicted normal (into the surface), 5 cm long, from the tool's centre.
         tool = snap.tool_world_m
         normal = np.array([[tool, tool + 0.05 * snap.predicted_normal]])
-        if self._moved("normal", normal):
+        if self._pushes("normal", normal):
             self.normal_arrow.points = normal
         # The offset between the operator's target and the handle it pulls: contact pushes the
         # handle off the target (with a device master), and this line shows by how much.
         offset = np.array([[snap.master_target_world_m, handle_world]])
-        if self._moved("offset", offset):
+        if self._pushes("offset", offset):
             self.offset_line.points = offset
         if snap.faulted:
             self.fault_ghost.position = tuple(snap.fault_pose_world_m)
         if self.fault_ghost.visible != snap.faulted:
             self.fault_ghost.visible = snap.faulted
 
-    def _moved(self, key: str, value: npt.NDArray[np.float64]) -> bool:
-        """Whether a node's new value differs from what the page shows by more than
-        `DRAW_EPS_M` (then it is taken as shown: the caller pushes it)."""
+    def _moved(self, key: str, value: npt.NDArray[np.float64], eps: float) -> bool:
+        """Whether a node's new value differs from what the page shows by more than `eps`
+        (then it is taken as shown: the caller pushes it). The robot's joints and the
+        handle, arrows and lines share this one rule, each with its own tolerance."""
         last = self._pushed.get(key, _NOTHING_SHOWN)
         # nan compares as moved (<= is False): a nan is pushed, not hidden as unchanged
-        if last.shape == value.shape and np.abs(value - last).max() <= DRAW_EPS_M:
+        if last.shape == value.shape and np.abs(value - last).max() <= eps:
             return False
         self._pushed[key] = np.array(value, dtype=float)
-        self.scene_pushes += 1
         return True
+
+    def _pushes(self, key: str, value: npt.NDArray[np.float64]) -> bool:
+        """`_moved` at `DRAW_EPS_M` for a handle, arrow or line, counted in `scene_pushes`."""
+        moved = self._moved(key, value, DRAW_EPS_M)
+        self.scene_pushes += moved
+        return moved
