@@ -88,9 +88,3 @@ def contact_position_m(
     at the EKF's joint estimate mu_q (eq 6-8), less the tool's radius along the normal."""
     q = state.mu[: robot.nq]
     return tool_centre_m(robot, data, q) - robot.tool_radius_m * geometry.normal
-
-
-def depth_m(robot: RobotModel, data: pin.Data, state: EkfState, geometry: ContactGeometry) -> float:
-    """The depth the EKF's spring sees, d = (x_c - x) . n (x: eq 10 at mu_q), >= 0."""
-    x = tool_centre_m(robot, data, state.mu[: robot.nq])
-    return max(0.0, float((geometry.point_m - x) @ geometry.normal))
