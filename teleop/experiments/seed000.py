@@ -572,12 +572,8 @@ def format_palpation_table(result: dict[str, Any]) -> str:
             f"  {ph['start_s']:5.1f}-{ph['end_s']:5.1f} s {ph['material']:<20} k sim "
             f"{ph['simulated_stiffness_n_per_m']:7.0f}  est {ph['estimate_n_per_m']:7.0f} N/m"
             f"  ({100 * ph['relative_error']:.1f} %, within 20 % after {ph['settle_s']:.3f} s)"
-            f"  peak {ph['peak_force_n']:.2f} N"
-            + (
-                f", {ph['time_over_band_s']:.3f} s over {result['band_n']:g} N"
-                if "time_over_band_s" in ph
-                else ""
-            )
+            f"  peak {ph['peak_force_n']:.2f} N, {ph['time_over_band_s']:.3f} s over "
+            f"{result['band_n']:g} N"
         )
     rows.append(f"  the estimate follows every change: {result['follows']}")
     rows += [f"  wrote {path}" for path in result["plots"]]
