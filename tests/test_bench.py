@@ -159,6 +159,9 @@ def test_the_bench_reports_the_reference_and_the_ratio() -> None:
     controllers = result["session"]["controllers"]
     assert not (controllers["sensorless"] or controllers["hybrid_force"] or controllers["ekf"])
     assert "mpc" not in controllers and "paced" not in result
+    floor = result["floor"]  # teleop.bench.floor, over the same 300 ticks of each loop
+    assert floor["project"]["calls_per_tick"] > floor["reference"]["calls_per_tick"] == 8.0
+    assert math.isfinite(floor["ratio_ceiling"]) and floor["ratio_ceiling"] > 0
 
 
 @pytest.mark.slow

@@ -19,6 +19,7 @@ import numpy.typing as npt
 
 from scene.config import RobotConfig
 from scene.robots import RobotModel, load_robot
+from teleop.bench.floor import floor_json, run_timed
 from teleop.bench.reference import REFERENCE_STAGES, ReferenceLoop
 from teleop.config import Config
 from teleop.config_io import apply_overrides
@@ -62,6 +63,8 @@ ROUND_STEPS = 500
 # The Python yardstick's timings per round (each a fixed workload of YARDSTICK_STEPS steps).
 YARDSTICK_REPEATS = 5
 YARDSTICK_STEPS = 200
+# Ticks of each loop run again with pybullet's and pinocchio's calls timed (`teleop.bench.floor`).
+FLOOR_STEPS = 1000
 
 
 def _stages_json(stage_ns: npt.NDArray[np.int64]) -> dict[str, dict[str, float]]:
@@ -183,6 +186,11 @@ def run_bench(
                 free_json["steps_per_s_p50"] / max(reference_json["steps_per_s_p50"], 1e-9), 3
             ),
         }
+        # After the free run (the timers' wrappers cost ~0.1 us a call, kept out of its figures).
+        floor_steps = min(FLOOR_STEPS, free_steps)
+        result["floor"] = floor_json(
+            run_timed(project, floor_steps), run_timed(reference, floor_steps)
+        )
         if paced_seconds > 0:
             result["paced"] = _paced(project, config, paced_seconds, fifo, progress)
     result["renderer_us"] = _renderer_costs(config, model, path, approach_steps)
@@ -484,6 +492,18 @@ def bench_table(result: dict[str, Any]) -> str:
         f"  step           p50 {step['p50']:8.1f} us   p99 {step['p99']:8.1f} us",
         f"  ratio vs reference (median steps)  {result['ratio_vs_reference']:.2f}x",
     ]
+    floor = result.get("floor")
+    if floor:
+        proj, plain = floor["project"], floor["reference"]
+        lines += [
+            "",
+            "floor      per tick inside pybullet + pinocchio (p50; the rest: the loop's own code)",
+            f"  project    {proj['external_us_p50']:7.1f} us of {proj['tick_us_p50']:7.1f} us"
+            f" ({proj['calls_per_tick']:.1f} calls), own {proj['own_us_p50']:.1f} us",
+            f"  reference  {plain['external_us_p50']:7.1f} us of {plain['tick_us_p50']:7.1f} us"
+            f" ({plain['calls_per_tick']:.1f} calls), own {plain['own_us_p50']:.1f} us",
+            f"  ratio ceiling (the project's own code free)  {floor['ratio_ceiling']:.2f}x",
+        ]
     controllers = session["controllers"]
     mpc = controllers.get("mpc")
     if controllers["hybrid_force"] or controllers["sensorless"] or controllers["ekf"]:
