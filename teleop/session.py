@@ -673,7 +673,7 @@ class Session:
         cfg = self.config.teleop.controller.hybrid
         estimator = self.contact_estimator
         if estimator is not None:
-            estimator.update(dyn, self._tau_prev, self._sensed, self.dt_s)
+            estimator.update(dyn, self._tau_prev, self._sensed, self.dt_s, h.s_n)
         if h.tick % self._period_ticks == 0:
             sensed = self._sensed.force_world_n if self._sensed is not None else _ZERO3
             on_robot = self._estimated if cfg.force_source == "estimated" else sensed

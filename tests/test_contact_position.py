@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+from types import SimpleNamespace
+from typing import Any, cast
+
 import numpy as np
 import pytest
 
@@ -12,9 +16,11 @@ from haptics.estimation.contact_position import (
     track_onset,
 )
 from haptics.estimation.stiffness_ekf import EkfConfig
+from scene.contact import ContactRecord
 from scene.contact_laws import law_for, law_force_n
 from scene.materials import get_material
 from scene.robots import RobotModel, tool_pose
+from teleop.control.force_laws import ContactEstimator, MpcConfig
 
 
 def test_000_surface_is_where_the_force_sets_in_by_hand() -> None:
@@ -42,7 +48,8 @@ def test_onset_finds_a_hertz_surface_where_a_force_threshold_does_not() -> None:
     """The truth's Hertz law (silica gel under the 1 cm tool, with its Hunt-Crossley damping),
     pressed at 20 mm/s and read every 1 ms: the onset lands within one tick's travel (20 um) of
     the surface; the old rule (the tool's centre at the first reading over 0.5 N, as the
-    continuous runs' EKF still takes it) lands ~0.1 mm deep, 10 % of the 10 N depth."""
+    continuous runs' EKF took it before it anchored each surface) lands ~0.1 mm deep, 10 % of
+    the 10 N depth."""
     law = law_for(get_material("silica_gel"), 0.01, 0.005)
     assert law.model == "hertz"
     surface_m, speed_m_s, dt_s = 0.5 + 7e-6, 0.02, 1e-3  # the surface between two ticks
@@ -88,3 +95,81 @@ def test_000_contact_position_converges_to_the_hertz_truth(panda: RobotModel) ->
     assert contact_z_m == pytest.approx(pressed_m, abs=30e-6)
     secant = simulated_stiffness_n_per_m(config, "silica_gel", panda.tool_radius_m, force_n)
     assert float(np.median(series["k"][last])) == pytest.approx(secant, rel=0.05)
+
+
+def _reading(body: str, force_n: float, friction_y_n: float = 0.0) -> ContactRecord:
+    """A sensed contact on flat ground (+z out of it), sliding along +y (friction along -y)."""
+    return ContactRecord(
+        in_contact=force_n > 0.0,
+        body=body if force_n > 0.0 else "",
+        normal_world=np.array([0.0, 0.0, 1.0]),
+        normal_force_n=force_n,
+        friction_force_world_n=np.array([0.0, -friction_y_n, 0.0]),
+    )
+
+
+def test_the_continuous_estimator_anchors_each_surface_it_meets(panda: RobotModel) -> None:
+    """The continuous runs' contact position, surface by surface (`ContactEstimator`): the
+    first touch's surface by the onset (10.006 mm, as by hand above) along the controller's
+    normal (a friction of 0.3 F along the path does not tilt it); sliding onto another slab
+    without losing contact anchors it where its contact sets in, the tool's centre plus the
+    prior's depth F / k0 (9.0 + 5 / 1e4 m = 9.5 mm) with the filter restarted; a touch after a
+    loss is the onset again (8.5 mm). The old rule, the tool's centre at the first reading over
+    0.5 N kept for the whole crossing, stays at 9.90 mm and tilts the normal 17 deg."""
+    estimator = ContactEstimator(panda, MpcConfig(), EkfConfig(), 15.0)
+    down = np.array([0.0, 0.0, -1.0])  # the controller's pressing direction, into the surface
+    q, zeros = panda.home_q_rad.copy(), np.zeros(panda.nq)
+
+    def read(z_m: float, sensed: ContactRecord) -> None:
+        dyn = cast(Any, SimpleNamespace(q=q, qd=zeros, p_world_tool=np.array([0.4, 0.0, z_m])))
+        estimator.update(dyn, None, sensed, 1e-3, down)
+
+    read(10.01e-3, _reading("", 0.0))
+    read(10.00e-3, _reading("slab_0_wood", 0.02))  # under the sensor's 0.05 N floor
+    read(9.98e-3, _reading("slab_0_wood", 0.12, 0.036))
+    first = estimator.geometry
+    assert first is not None and estimator.state is not None
+    np.testing.assert_allclose(first.normal, [0.0, 0.0, 1.0])
+    np.testing.assert_allclose(first.point_m, [0.4, 0.0, 10.004e-3], atol=1e-12)
+    estimator.state = replace(estimator.state, mu=np.concatenate([q, zeros, [5.0e5]]))
+    read(9.90e-3, _reading("slab_0_wood", 5.0, 1.5))  # pressing on: the same surface
+    assert estimator.geometry is first and estimator.state.stiffness_n_per_m == 5.0e5
+    read(9.00e-3, _reading("slab_1_silica_gel", 5.0, 1.5))  # slid onto the next slab
+    second = estimator.geometry
+    assert second is not None and second is not first
+    np.testing.assert_allclose(second.point_m, [0.4, 0.0, 9.5e-3], atol=1e-12)
+    assert estimator.state.stiffness_n_per_m == EkfConfig().k0_n_per_m  # restarted
+    read(10.0e-3, _reading("", 0.0))  # lifted off
+    read(8.52e-3, _reading("", 0.0))
+    read(8.50e-3, _reading("slab_1_silica_gel", 0.5, 0.15))
+    third = estimator.geometry
+    assert third is not None
+    np.testing.assert_allclose(third.point_m, [0.4, 0.0, 8.52e-3], atol=1e-12)
+    assert estimator.surfaces == 3
+
+
+@pytest.mark.slow
+def test_the_crossing_ekf_reads_the_slab_under_the_tool(panda: RobotModel) -> None:
+    """Run 0's drawn slabs (wood's top 1.6 mm above the silica gel's), GaPE at 5 N from the
+    wood onto the gel: over the gel the EKF's stiffness is within 2x of the gel's Hertz secant
+    at 5 N (~12 kN/m). With the surface kept where the wood was first touched it sat at its
+    1e7 N/m cap there (the depth it read was not the gel's)."""
+    from teleop.experiments.seed000 import (
+        _continuous_config,
+        _material_stiffness_n_per_m,
+        run_crossing,
+        slab_draw,
+    )
+
+    run = run_crossing(panda, "panda", "gape", 5.0, seed=0, start_y_m=-0.10, end_y_m=-0.035)
+    gel_y = next(cy for _, cy, _, m in run["slabs"] if m == "silica_gel")
+    on_gel = (run["t_s"] >= run["settle_s"]) & (run["y_m"] >= -0.075 + 0.0125)
+    assert on_gel.sum() > 500 and gel_y > -0.075
+    factor = slab_draw(0)["slab_modulus_factors"][1]
+    gel = get_material("silica_gel")
+    gel = replace(gel, youngs_modulus_pa=factor * gel.youngs_modulus_pa)
+    config = _continuous_config("panda", "gape", 5.0, 25.0, slab_draw(0))
+    secant = _material_stiffness_n_per_m(config, gel, panda.tool_radius_m, 5.0)
+    assert secant is not None
+    k = float(np.median(run["stiffness"][on_gel]))
+    assert 0.5 * secant < k < 2.0 * secant, (k, secant)

@@ -59,25 +59,28 @@ def track_onset(
     tool_m: npt.NDArray[np.float64],
     force_world_n: npt.NDArray[np.float64],
     threshold_n: float = ONSET_FORCE_N,
+    normal: npt.NDArray[np.float64] | None = None,
 ) -> tuple[OnsetTracker, ContactGeometry | None]:
     """One reading before the contact: the tracker for the next tick, and the contact's geometry
     once the sensed force passes `threshold_n` (None before).
 
-    The geometry's normal is the first force's direction (on the tool: out of the surface), its
-    point the tool's centre where the force set in (`onset_height_m` along that normal), the
-    convention of `ContactGeometry` (d = (point - x) . n, x the tool's centre).
+    The geometry's normal is `normal` (unit, out of the surface) where given, else the first
+    force's direction (on the tool: out of the surface); its point the tool's centre where the
+    force set in (`onset_height_m` along that normal), the convention of `ContactGeometry`
+    (d = (point - x) . n, x the tool's centre).
     """
     force = np.asarray(force_world_n, dtype=float)
     tool = np.asarray(tool_m, dtype=float)
     magnitude = float(np.linalg.norm(force))
     if magnitude <= threshold_n:
         return OnsetTracker(tool.copy(), force.copy()), None
-    n = force / magnitude
+    n = force / magnitude if normal is None else np.asarray(normal, dtype=float)
     after_m = float(tool @ n)
+    after_n = float(force @ n) if normal is not None else magnitude
     height_m = after_m
     if tracker.tool_m is not None and tracker.force_n is not None:
         before_n = max(0.0, float(tracker.force_n @ n))
-        height_m = onset_height_m(float(tracker.tool_m @ n), before_n, after_m, magnitude)
+        height_m = onset_height_m(float(tracker.tool_m @ n), before_n, after_m, after_n)
     return OnsetTracker(), ContactGeometry(n, tool + (height_m - after_m) * n)
 
 

@@ -34,6 +34,7 @@ import numpy.typing as npt
 import osqp
 from scipy import sparse
 
+from haptics.estimation.contact_position import ONSET_FORCE_N, OnsetTracker, track_onset
 from haptics.estimation.stiffness_ekf import (
     ContactGeometry,
     ekf_init,
@@ -504,6 +505,13 @@ class ContactEstimator:
         self.geometry: ContactGeometry | None = None
         self.state: EkfState | None = None
         self.material: Material | None = None
+        # The contact position's own sensing: the last reading before a force set in, whether
+        # the last reading was above the floor, the surface anchored (the body touched), and how
+        # many surfaces were anchored (a counter for tests).
+        self._onset = OnsetTracker()
+        self._touching = False
+        self._body = ""
+        self.surfaces = 0
         self._warm_kernels()
 
     def _warm_kernels(self) -> None:
@@ -522,24 +530,16 @@ class ContactEstimator:
         tau_prev: npt.NDArray[np.float64] | None,
         sensed: ContactRecord | None,
         dt_s: float,
+        normal_in: npt.NDArray[np.float64] | None = None,
     ) -> None:
-        """One EKF step for the tick that just ended (its torque, the force sensed after it)."""
-        if self.geometry is None:
-            if sensed is None or not (sensed.in_contact and sensed.normal_force_n > 0.5):
-                return
-            # 000 estimates the contact position: the filter is not handed the simulator's
-            # surface point or normal. The normal is the sensed force's direction (the F/T
-            # sensor; friction is small at first touch), the contact point the tool's centre
-            # where the sensor first reads a force (the encoders' kinematics).
-            force = np.asarray(sensed.force_world_n, dtype=float)
-            n = force / max(float(np.linalg.norm(force)), 1e-12)
-            self.geometry = ContactGeometry(n, np.array(dyn.p_world_tool, dtype=float))
-            self.state = ekf_init(dyn.q, dyn.qd, self.ekf_config)
-            return
-        if tau_prev is None:
+        """One EKF step for the tick that just ended (its torque, the force sensed after it);
+        `normal_in` is the controller's pressing direction (into the surface; None: the contact's
+        normal is the first force's direction)."""
+        self._track_surface(dyn, sensed, normal_in)
+        if self.state is None or tau_prev is None:
             return
         # The first contact set the geometry and the state; every later tick has a sensed record.
-        assert sensed is not None and self.state is not None
+        assert sensed is not None and self.geometry is not None
         cfg = self.ekf_config
         # One draw for both sensors: the generator fills it in order, the torques' noise first,
         # so the numbers are those of two draws in that order.
@@ -550,6 +550,61 @@ class ContactEstimator:
         self.state = ekf_step(
             self.state, self.robot, self.data, tau_prev, q_meas, tau_ext, self.geometry, cfg, dt_s
         )
+
+    def _track_surface(
+        self,
+        dyn: SlaveDynamics,
+        sensed: ContactRecord | None,
+        normal_in: npt.NDArray[np.float64] | None,
+    ) -> None:
+        """000 estimates the contact position from the robot's own sensing, surface by surface
+        (`haptics.estimation.contact_position`): the filter is not handed the simulator's point
+        or normal, and no surface is kept past the one it was found on.
+
+        - Where a force sets in from below the sensor's floor (the first touch, or a touch after
+          the contact was lost), the surface is the tool's centre (eq 10 on the encoders) where
+          the force set in, interpolated to zero force (`track_onset`); the normal the
+          controller's pressing direction reversed (000 presses along z; the first force's
+          direction where none is given: sliding, its friction tilted it 13 deg on the drawn
+          wood, and a normal tilted toward the path reads the traverse itself as a depth). The
+          same surface touched again keeps the filter's state.
+        - Where the tool slides onto another surface without losing contact (the sensor names
+          another body: the slabs' arrangement is known, as 000 predefines it, and CFE reads it
+          too), there is no zero-force reading to interpolate, and under a held force a surface
+          and its stiffness are not separable (`contact_position`'s note). The new surface is
+          anchored at the tool's centre at its first reading plus the depth the filter's prior
+          gives the force (F / k0), along the normal already found, and the filter restarts
+          from that prior (the new surface's stiffness is unknown): what the tool does next on
+          it (sinking, rising) is what the estimate reads. Anchored at the tool's centre itself
+          (run 0's drawn slabs, GaPE at 5 N), the foam, 0.3 mm above the gel, read negative
+          depths and the stiffness ran to its 1e7 N/m cap; with F / k0 it reads 22 kN/m
+          against the Hertz secant's 17 kN/m.
+        """
+        force = np.zeros(3) if sensed is None else np.asarray(sensed.force_world_n, dtype=float)
+        tool = np.asarray(dyn.p_world_tool, dtype=float)
+        body = sensed.body if sensed is not None else ""
+        out = None if normal_in is None else -np.asarray(normal_in, dtype=float)
+        touching = float(np.linalg.norm(force)) > ONSET_FORCE_N
+        if not touching:
+            self._onset, _ = track_onset(self._onset, tool, force, normal=out)
+            self._touching = False
+            return
+        if not self._touching:  # a force sets in: the first touch or a touch after a loss
+            self._onset, geometry = track_onset(self._onset, tool, force, normal=out)
+            assert geometry is not None  # above the floor
+            self.geometry = geometry
+            if self.state is None or body != self._body:
+                self.state = ekf_init(dyn.q, dyn.qd, self.ekf_config)
+            self._touching, self._body = True, body
+            self.surfaces += 1
+            return
+        if body and body != self._body and self.geometry is not None:
+            n = self.geometry.normal
+            depth = max(0.0, float(force @ n)) / self.ekf_config.k0_n_per_m
+            self.geometry = ContactGeometry(n, tool + depth * n)
+            self.state = ekf_init(dyn.q, dyn.qd, self.ekf_config)
+            self._body = body
+            self.surfaces += 1
 
     def law_input(
         self,
