@@ -15,7 +15,7 @@ import numpy.typing as npt
 from scipy import signal
 
 from haptics._checks import positive
-from haptics.jit import kernel
+from haptics.jit import Vec3, kernel
 from scene.frozen import fast_init
 
 
@@ -27,11 +27,25 @@ def clamp_force_norm(
     Returns:
         (the clamped force, whether it was clamped).
     """
-    fx, fy, fz = float(force_n[0]), float(force_n[1]), float(force_n[2])
+    fx, fy, fz = force_n.tolist()
+    clamped_n, clamped = clamp_norm3((fx, fy, fz), float(max_force_n))
+    if not clamped:
+        return force_n, False
+    return np.array(clamped_n), True
+
+
+@kernel
+def clamp_norm3(force_n: Vec3, max_force_n: float) -> tuple[Vec3, bool]:
+    """`clamp_force_norm` on floats: the one clamp, which the renderer's chain runs too.
+
+    A NaN norm counts as over the limit (`not norm <= max`), so a NaN force clamps to NaN.
+    """
+    fx, fy, fz = force_n
     norm = math.sqrt(fx * fx + fy * fy + fz * fz)
     if norm <= max_force_n:
         return force_n, False
-    return force_n * (max_force_n / norm), True
+    scale = max_force_n / norm
+    return (fx * scale, fy * scale, fz * scale), True
 
 
 def rate_limit(

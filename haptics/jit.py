@@ -18,6 +18,10 @@ import numpy.typing as npt
 
 from scene.jit import kernel as kernel  # the one decorator, shared with scene's kernels
 
+# A (3,) vector as three floats: a kernel taking one has a single signature whatever array
+# (read-only, strided) the floats came from.
+Vec3 = tuple[float, float, float]
+
 
 @kernel
 def spd_solve_upper(

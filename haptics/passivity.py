@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from haptics.jit import Vec3, kernel
 from scene.frozen import fast_init
 
 # Below this hand speed the damper cannot act (alpha would blow up).
@@ -57,13 +58,44 @@ def passivity_step(
     """
     fx, fy, fz = force_n.tolist()
     vx, vy, vz = velocity_m_s.tolist()
+    damped_n, alpha, balance = passivity_port(
+        (fx, fy, fz),
+        (vx, vy, vz),
+        float(dt_s),
+        bool(control),
+        (state.energy_j, state.dissipated_j, state.active_ticks),
+        float(min_speed_m_s),
+    )
+    new = PassivityState(*balance)
+    if new.active_ticks == state.active_ticks:  # the damper did not act: the force as it came
+        return new, force_n, alpha
+    return new, np.array(damped_n), alpha
+
+
+# PassivityState as floats for the kernels: (energy_j, dissipated_j, active_ticks).
+Balance = tuple[float, float, int]
+
+
+@kernel
+def passivity_port(
+    force_n: Vec3,
+    velocity_m_s: Vec3,
+    dt_s: float,
+    control: bool,
+    balance: Balance,
+    min_speed_m_s: float,
+) -> tuple[Vec3, float, Balance]:
+    """`passivity_step` on floats: (force to apply, alpha, new balance); the one observer and
+    controller, which the renderer's chain runs too."""
+    fx, fy, fz = force_n
+    vx, vy, vz = velocity_m_s
+    energy_j, dissipated_j, active_ticks = balance
     power_in = -(fx * vx + fy * vy + fz * vz)
-    energy = state.energy_j + power_in * dt_s
+    energy = energy_j + power_in * dt_s
     speed2 = vx * vx + vy * vy + vz * vz
     if not control or energy >= 0.0 or speed2 < min_speed_m_s * min_speed_m_s:
-        return PassivityState(energy, state.dissipated_j, state.active_ticks), force_n, 0.0
+        return force_n, 0.0, (energy, dissipated_j, active_ticks)
     alpha = -energy / (speed2 * dt_s)
-    damped = force_n - alpha * velocity_m_s
     dissipated = alpha * speed2 * dt_s  # = -energy: the balance returns to zero
-    new = PassivityState(0.0, state.dissipated_j + dissipated, state.active_ticks + 1)
-    return new, damped, alpha
+    damped = (fx - alpha * vx, fy - alpha * vy, fz - alpha * vz)
+    return damped, alpha, (0.0, dissipated_j + dissipated, active_ticks + 1)

@@ -26,6 +26,7 @@ from haptics.feedback import (
     LowPassState,
     RampState,
     clamp_force_norm,
+    clamp_norm3,
     design_lowpass,
     lowpass_init,
     lowpass_step,
@@ -34,9 +35,9 @@ from haptics.feedback import (
     sos_step,
 )
 from haptics.friction import coulomb_threshold_friction, hertz_corrected_friction
-from haptics.jit import kernel
+from haptics.jit import Vec3, kernel
 from haptics.passivity import MIN_SPEED_M_S as _MIN_SPEED_M_S
-from haptics.passivity import PassivityState, passivity_step
+from haptics.passivity import Balance, PassivityState, passivity_port, passivity_step
 from haptics.rigid import (
     dynamics_based_force,
     normal_component,
@@ -369,79 +370,51 @@ def _shaped_feedback(
     """The feedback chain without a rate limit (scale by S(t), low-pass, clamp, passivity,
     clamp) in one compiled call: (low-pass state, feedback, clamped, passivity state, alpha).
 
-    The same floats as `lowpass_step`, `clamp_force_norm`, `passivity_step` and
-    `clamp_force_norm` in turn (tests/test_renderer.py compares them); the vectors go in as
+    `lowpass_step`, `clamp_force_norm`, `passivity_step` and `clamp_force_norm` in turn, by
+    their own kernels (tests/test_feedback_chain.py compares the floats); the vectors go in as
     floats, so a read-only array never makes numba compile another signature.
     """
     cfg = p.config
     fx, fy, fz = f.tolist()
     vx, vy, vz = mv.tolist()
     lp = p.lowpass
-    out, z_new, clamped, alpha, energy, dissipated, active = _feedback_chain(
-        fx,
-        fy,
-        fz,
+    out, z_new, clamped, alpha, balance = _feedback_chain(
+        (fx, fy, fz),
         float(cfg.force_scale * s),  # floats and bools: one compiled signature
         _NO_SECTIONS if lp is None else lp.coefficients,
         _NO_STATE if z is None else z,
         float(cfg.max_feedback_force_n),
-        vx,
-        vy,
-        vz,
+        (vx, vy, vz),
         float(p.dt_s),
         bool(cfg.passivity),
-        passivity.energy_j,
-        passivity.dissipated_j,
-        passivity.active_ticks,
+        (passivity.energy_j, passivity.dissipated_j, passivity.active_ticks),
     )
-    state = PassivityState(energy, dissipated, active)
-    return (None if lp is None else z_new), out, clamped, state, alpha
+    return (None if lp is None else z_new), out, clamped, PassivityState(*balance), alpha
 
 
 @kernel
 def _feedback_chain(
-    fx: float,
-    fy: float,
-    fz: float,
+    f: Vec3,
     gain: float,
     sections: npt.NDArray[np.float64],
     z: LowPassState,
     max_force_n: float,
-    vx: float,
-    vy: float,
-    vz: float,
+    mv: Vec3,
     dt_s: float,
     control: bool,
-    energy_j: float,
-    dissipated_j: float,
-    active_ticks: int,
-) -> tuple[npt.NDArray[np.float64], LowPassState, bool, float, float, float, int]:
-    """`_shaped_feedback`'s arithmetic, written in the same order as the pure functions."""
+    balance: Balance,
+) -> tuple[npt.NDArray[np.float64], LowPassState, bool, float, Balance]:
+    """`_shaped_feedback`'s arithmetic: `sos_step`, `clamp_norm3`, `passivity_port` and
+    `clamp_norm3`, the kernels the pure functions run, composed in one compiled call."""
     x = np.empty(3)
-    x[0], x[1], x[2] = gain * fx, gain * fy, gain * fz
-    z_new, out = sos_step(sections, z, x)
-    # clamp_force_norm
-    norm = math.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
-    clamped = not norm <= max_force_n  # as clamp_force_norm reads it (NaN clamps)
-    if clamped:
-        out = out * (max_force_n / norm)
-    # passivity_step (its default min_speed_m_s)
-    power_in = -(out[0] * vx + out[1] * vy + out[2] * vz)
-    energy = energy_j + power_in * dt_s
-    speed2 = vx * vx + vy * vy + vz * vz
-    alpha = 0.0
-    if control and not energy >= 0.0 and not speed2 < _MIN_SPEED_M_S * _MIN_SPEED_M_S:
-        alpha = -energy / (speed2 * dt_s)
-        out = np.array((out[0] - alpha * vx, out[1] - alpha * vy, out[2] - alpha * vz))
-        dissipated_j = dissipated_j + alpha * speed2 * dt_s
-        energy = 0.0
-        active_ticks += 1
-    # clamp_force_norm again
-    norm = math.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
-    if not norm <= max_force_n:
-        out = out * (max_force_n / norm)
-        clamped = True
-    return out, z_new, clamped, alpha, energy, dissipated_j, active_ticks
+    x[0], x[1], x[2] = gain * f[0], gain * f[1], gain * f[2]
+    z_new, y = sos_step(sections, z, x)
+    g, clamped = clamp_norm3((y[0], y[1], y[2]), max_force_n)
+    g, alpha, balance = passivity_port(g, mv, dt_s, control, balance, _MIN_SPEED_M_S)
+    g, clamped_again = clamp_norm3(g, max_force_n)
+    out = np.empty(3)
+    out[0], out[1], out[2] = g
+    return out, z_new, clamped or clamped_again, alpha, balance
 
 
 def render_step(
@@ -537,6 +510,9 @@ class HapticRenderer:
         lp = params.lowpass
         z = None if lp is None else lowpass_init(lp)
         _shaped_feedback(params, PassivityState(), z, np.zeros(3), 1.0, np.zeros(3))
+        if params.config.max_force_rate_n_per_s > 0.0:  # the step-by-step chain's kernels
+            clamp_force_norm(np.zeros(3), params.config.max_feedback_force_n)
+            passivity_step(PassivityState(), np.zeros(3), np.zeros(3), params.dt_s, True)
 
     def update_materials(self, materials: dict[str, Material]) -> None:
         """Takes a changed scene (between ticks)."""

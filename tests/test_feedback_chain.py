@@ -1,4 +1,9 @@
-"""The renderer's compiled feedback chain gives the same floats as its pure functions in turn."""
+"""The renderer's compiled feedback chain gives the same floats as its pure functions in turn.
+
+Both run the same kernels (`clamp_norm3`, `passivity_port`, `sos_step`), so the bit-for-bit
+comparison pins the chain's wiring (order, arguments); the property checks beside it catch a
+kernel that stopped clamping or damping, which the comparison alone would pass.
+"""
 
 from __future__ import annotations
 
@@ -49,6 +54,34 @@ def _same(a: object, b: object) -> bool:
     return a == b
 
 
+def _port_checks(
+    p: RendererParams,
+    before: PassivityState,
+    after: PassivityState,
+    out: np.ndarray,
+    mv: np.ndarray,
+    alpha: float,
+) -> bool:
+    """What the clamp and the damper must do, from their definitions: both sides of the
+    comparison run the same kernels, so it alone would pass one that stopped doing it.
+
+    The device limit holds; an acting damper zeroes the balance and, unless the last clamp cut
+    its force, the force applied makes the port's balance exactly zero (f -> f - alpha v
+    dissipates what the port generated). Returns whether that last check ran.
+    """
+    limit = p.config.max_feedback_force_n
+    norm = float(np.linalg.norm(out))
+    assert norm <= limit * (1.0 + 1e-12), out
+    if alpha == 0.0:
+        return False
+    assert after.energy_j == 0.0, after
+    if norm >= limit * (1.0 - 1e-9):
+        return False
+    balance = before.energy_j - float(out @ mv) * p.dt_s
+    assert abs(balance) <= 1e-12 + 1e-9 * abs(before.energy_j), (balance, before)
+    return True
+
+
 @pytest.mark.parametrize("lowpass", [True, False])
 @pytest.mark.parametrize("passivity", [True, False])
 def test_fused_chain_matches_the_pure_functions(lowpass: bool, passivity: bool) -> None:
@@ -57,7 +90,7 @@ def test_fused_chain_matches_the_pure_functions(lowpass: bool, passivity: bool) 
     rng = np.random.default_rng(16)
     fused_state = ref_state = PassivityState()
     fused_z = ref_z = None if p.lowpass is None else lowpass_init(p.lowpass)
-    damped = clamped = 0
+    damped = clamped = balanced = 0
     for tick in range(3000):
         # noisy forces, every other 300 ticks pressing at ~2.5x the clamp (through the low-pass
         # too); hand speeds from rest to ~0.5 m/s; ramp values in [0, 1]
@@ -70,13 +103,16 @@ def test_fused_chain_matches_the_pure_functions(lowpass: bool, passivity: bool) 
         fused = _shaped_feedback(p, fused_state, fused_z, f, s, mv)
         ref = _step_by_step(p, ref_state, ref_z, f, s, mv)
         assert all(_same(a, b) for a, b in zip(fused, ref, strict=True)), (tick, fused, ref)
-        fused_z, _, was_clamped, fused_state, alpha = fused
+        before = fused_state
+        fused_z, out, was_clamped, fused_state, alpha = fused
+        balanced += _port_checks(p, before, fused_state, out, mv, alpha)
         ref_z, ref_state = ref[0], ref[3]
         damped += alpha > 0.0
         clamped += was_clamped
     # the comparison covered both the clamp and (with the controller on) the damper
     assert clamped > 100
     assert (damped > 10) == passivity
+    assert (balanced > 10) == passivity
 
 
 def test_fused_chain_non_finite_force() -> None:
