@@ -661,22 +661,7 @@ class PhysicsWorld:
         touching = [(name, pt) for name, pt in near if float(pt[8]) <= 0.0]
         if not laws and not touching:
             return floor
-        if not laws:
-            name, pt = min(touching, key=lambda item: float(item[1][8]))
-            return _record(name, np.asarray(pt[6]), np.asarray(pt[7]), 0.0, np.zeros(3), touching)
-        best = max(laws, key=lambda lc: lc.normal_force_n)
-        # One pass, summed in the laws' order from zero as sum() did (the same floats).
-        total: float = 0
-        normal, point, friction = np.zeros(3), np.zeros(3), np.zeros(3)
-        for lc in laws:
-            total += lc.normal_force_n
-            normal = normal + lc.normal_force_n * lc.normal_world
-            point = point + lc.normal_force_n * lc.point_world_m
-            friction = friction + lc.friction_world_n
-        point = point / total
-        # np.linalg.norm's own sqrt(x . x) for a vector, without its ~2 us of dispatch.
-        magnitude = math.sqrt(float(normal.dot(normal)))
-        return _record(best.name, point, normal / magnitude, magnitude, friction, touching)
+        return _record(laws, touching)
 
     def close(self) -> None:
         """Disconnects the pybullet client (idempotent)."""
@@ -720,26 +705,42 @@ def _warm_kernel(dt_s: float) -> None:
 
 
 def _record(
-    body: str,
-    point_world_m: npt.NDArray[np.float64],
-    normal_world: npt.NDArray[np.float64],
-    normal_force_n: float,
-    friction_world_n: npt.NDArray[np.float64],
-    touching: list[tuple[str, tuple[Any, ...]]],
+    laws: tuple[LawContact, ...], touching: list[tuple[str, tuple[Any, ...]]]
 ) -> ContactRecord:
-    """A contact record of the laws' contact (arrays frozen: the caller's, fresh ones)."""
-    depth = max((-float(pt[8]) for _, pt in touching), default=0.0)
-    arrays = [np.asarray(a, dtype=float) for a in (point_world_m, normal_world, friction_world_n)]
-    for a in arrays:
+    """The contact record of the laws' contact, or else of the deepest touching point.
+
+    Its arrays are made here and frozen: no caller's array is (the laws' ones are summed into
+    new arrays), so a caller may reuse its buffers, and freezing is cheaper than copying.
+    """
+    if laws:
+        body = max(laws, key=lambda lc: lc.normal_force_n).name
+        # One pass, summed in the laws' order from zero as sum() did (the same floats).
+        total: float = 0
+        normal, point, friction = np.zeros(3), np.zeros(3), np.zeros(3)
+        for lc in laws:
+            total += lc.normal_force_n
+            normal = normal + lc.normal_force_n * lc.normal_world
+            point = point + lc.normal_force_n * lc.point_world_m
+            friction = friction + lc.friction_world_n
+        point = point / total
+        # np.linalg.norm's own sqrt(x . x) for a vector, without its ~2 us of dispatch.
+        magnitude = math.sqrt(float(normal.dot(normal)))
+        normal = normal / magnitude
+    else:
+        body, pt = min(touching, key=lambda item: float(item[1][8]))
+        point, normal = np.array(pt[6], dtype=float), np.array(pt[7], dtype=float)
+        magnitude, friction = 0.0, np.zeros(3)
+    for a in (point, normal, friction):
         a.setflags(write=False)  # cheaper than `a.flags.writeable = False`
+    depth = max((-float(row[8]) for _, row in touching), default=0.0)
     return ContactRecord(
         in_contact=True,
         n_points=max(1, len(touching)),
         body=body,
-        point_world_m=arrays[0],
-        normal_world=arrays[1],
-        normal_force_n=normal_force_n,
-        friction_force_world_n=arrays[2],
+        point_world_m=point,
+        normal_world=normal,
+        normal_force_n=magnitude,
+        friction_force_world_n=friction,
         penetration_m=max(depth, 0.0),
     )
 
