@@ -47,6 +47,7 @@ import numpy.typing as npt
 from scipy.linalg import expm
 
 from haptics.jit import kernel
+from haptics.passivity import MIN_SPEED_M_S, passivity_port
 
 _BLOW_UP_M = 1.0
 PASSIVITY_MODES = ("off", "renderer")
@@ -182,13 +183,17 @@ def device_step_1d(
 def passivity_step_1d(
     energy_j: float, force_n: float, velocity_m_s: float, dt_s: float, control: bool
 ) -> tuple[float, float, float]:
-    """`haptics.passivity.passivity_step` on one axis: (balance, force to apply, dissipated)."""
-    energy = energy_j - force_n * velocity_m_s * dt_s
-    speed2 = velocity_m_s * velocity_m_s
-    if not control or energy >= 0.0 or speed2 < 1e-12:
-        return energy, force_n, 0.0
-    alpha = -energy / (speed2 * dt_s)
-    return 0.0, force_n - alpha * velocity_m_s, alpha * speed2 * dt_s
+    """`haptics.passivity.passivity_step` on one axis, by its kernel with the other two axes
+    at zero: (balance, force to apply, dissipated)."""
+    damped, _, (energy, dissipated, _) = passivity_port(
+        (force_n, 0.0, 0.0),
+        (velocity_m_s, 0.0, 0.0),
+        dt_s,
+        control,
+        (energy_j, 0.0, 0),
+        MIN_SPEED_M_S,
+    )
+    return energy, damped[0], dissipated
 
 
 @kernel
