@@ -1,5 +1,6 @@
 """`telehaptics bench --ui`: the server, the engine and a headless Chromium dragging the gizmo
-with mouse moves at a mouse's rate (60 Hz)."""
+with mouse moves at a mouse's rate (60 Hz), sent as an OS sends them: without waiting for the
+page to handle each (`web.browser.CdpMouse`)."""
 
 from __future__ import annotations
 
@@ -17,7 +18,16 @@ from teleop.config import Config, WebConfig
 from teleop.config_io import apply_overrides
 from teleop.engine import EngineConfig
 from web.app import GRAPHICS_HZ, TeleopApp
-from web.browser import free_port, grab_y_arrow, launch, open_page, wait_until
+from web.browser import (
+    CHROMIUM_FLAGS,
+    DEBUGGING_PORT_FLAG,
+    CdpMouse,
+    free_port,
+    grab_y_arrow,
+    launch,
+    open_page,
+    wait_until,
+)
 
 MOUSE_HZ = 60.0  # how often the bench moves the mouse (a real mouse reports 60-125 Hz)
 MPC_START_TIMEOUT_S = 120.0  # the hybrid controller's approach to the block, on a loaded host
@@ -81,6 +91,8 @@ def run_ui_bench(
          the drag's wall time the page's main thread ran tasks, and JavaScript in them),
          "scene_pushes_per_s" (robot, handle, arrow and line updates sent), "visuals",
          "renderer", "drag_latency_ms": {"p50", "p99", "samples", "per_s"}, "drags_forwarded",
+         "mouse_moves" (sent), "page_pointer_events_per_s" and "page_pointer_moves" (what
+         reached the page: its pointermove events, and the moves coalesced in them),
          "foxglove_frames" (None when off), "seconds", "robot", "session"}.
     """
     from playwright.sync_api import sync_playwright
@@ -106,7 +118,8 @@ def run_ui_bench(
         with sync_playwright() as pw, tempfile.TemporaryDirectory() as profile:
             # A small viewport: SwiftShader renders on the CPU, and the page only handles pointer
             # events between frames, so pixels cost drag events.
-            context = launch(pw, Path(profile), width=1000, height=560)
+            flags = [*CHROMIUM_FLAGS, DEBUGGING_PORT_FLAG]
+            context = launch(pw, Path(profile), width=1000, height=560, flags=flags)
             page = open_page(context, app)
             if visuals == "auto":  # the page reports its renderer; the server picks by it
                 wait_until(lambda: app.renderer, 90.0, "the page to report its WebGL renderer")
@@ -117,7 +130,12 @@ def run_ui_bench(
             # frames, so its frame rate bounds how many drag updates can reach the server.
             page.evaluate(
                 "() => { window.__frames = 0; const f = () => { window.__frames++; "
-                "requestAnimationFrame(f); }; requestAnimationFrame(f); }"
+                "requestAnimationFrame(f); }; requestAnimationFrame(f); "
+                # pointermove events the page dispatched (Chromium aligns them to frames and
+                # coalesces the moves between), and the moves in them
+                "window.__moves = [0, 0]; window.addEventListener('pointermove', (e) => { "
+                "window.__moves[0]++; window.__moves[1] += e.getCoalescedEvents ? Math.max(1, "
+                "e.getCoalescedEvents().length) : 1; }, true); }"
             )
             # The page's main thread: the share of wall time it ran tasks (1.0: never idle, so
             # pointer moves wait), and what the server pushed to the scene meanwhile.
@@ -125,8 +143,13 @@ def run_ui_bench(
             cdp.send("Performance.enable")
             metrics_before = _page_metrics(cdp)
             pushes_before = app.view.scene_pushes + app.view.robot_updates
-            page.mouse.move(x0, y0)
-            page.mouse.down()
+            # A real mouse's events do not wait for the page: Playwright's mouse.move waits for
+            # the renderer's ack (a frame or more), and paced the drag at the page's frame rate.
+            mouse = CdpMouse(Path(profile))
+            mouse.move(x0, y0)
+            mouse.down(x0, y0)
+            mouse.wait_acked(30.0)
+            page.evaluate("() => { window.__moves = [0, 0]; }")
             stop = threading.Event()
             sampler = threading.Thread(target=_sample_ages, args=(app, stop, ages), daemon=True)
             if mpc:
@@ -138,7 +161,7 @@ def run_ui_bench(
                 k += 1
                 # +-4 cm along y at 0.25 Hz: a slow, steady operator drag.
                 dx = 60.0 * math.sin(2 * math.pi * 0.25 * (time.monotonic() - start))
-                page.mouse.move(x0 + dx, y0)
+                mouse.move(x0 + dx, y0)
                 graphics.append(app.graphics_hz)
                 time.sleep(max(0.0, start + k / MOUSE_HZ - time.monotonic()))
             snap = app.engine.snapshot()
@@ -150,9 +173,11 @@ def run_ui_bench(
             if mpc:
                 sampler.join()
             browser_fps = page.evaluate("() => window.__frames") / (time.monotonic() - start)
+            pointer_events, pointer_moves = page.evaluate("() => window.__moves")
             drawn, renderer, forwarded = app.view.visuals, app.renderer, app.drags_forwarded
             foxglove_frames = None if app.foxglove is None else int(app.foxglove.frames)
-            page.mouse.up()
+            mouse.up(x0, y0)
+            mouse.close()
             context.close()
     finally:
         app.stop()
@@ -174,6 +199,10 @@ def run_ui_bench(
             "scheduler": app.engine.scheduler,
         },
         "mouse_moves": k,
+        # what reached the page of the moves sent: the pointermove events it dispatched (one a
+        # frame at most) and the moves coalesced in them
+        "page_pointer_events_per_s": round(pointer_events / elapsed_s, 1),
+        "page_pointer_moves": pointer_moves,
         "drag_events": app.drag_events,
         "drags_forwarded": forwarded,
         "browser_fps": round(browser_fps, 1),

@@ -6,10 +6,14 @@ profile and the flags this machine's closed network needs. WebGL runs in SwiftSh
 
 from __future__ import annotations
 
+import contextlib
+import json
 import math
 import shutil
 import socket
+import threading
 import time
+import urllib.request
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -33,6 +37,9 @@ CHROMIUM_FLAGS = [
 ]
 
 
+DEBUGGING_PORT_FLAG = "--remote-debugging-port=0"  # for CdpMouse: Chromium picks the port
+
+
 def free_port() -> int:
     """A free TCP port on loopback (for a server the caller starts right away)."""
     with socket.socket() as s:
@@ -40,17 +47,96 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def launch(playwright: Any, profile_dir: Path, width: int = 1280, height: int = 800) -> Any:
-    """A persistent Chromium context on a fresh profile."""
+def launch(
+    playwright: Any,
+    profile_dir: Path,
+    width: int = 1280,
+    height: int = 800,
+    flags: list[str] | None = None,
+) -> Any:
+    """A persistent Chromium context on a fresh profile (`flags`: instead of CHROMIUM_FLAGS)."""
     if not Path(CHROMIUM).exists():
         raise FileNotFoundError("Debian's chromium is not installed: apt-get install chromium")
     return playwright.chromium.launch_persistent_context(
         str(profile_dir),
         executable_path=CHROMIUM,
-        args=CHROMIUM_FLAGS,
+        args=CHROMIUM_FLAGS if flags is None else flags,
         headless=True,
         viewport={"width": width, "height": height},
     )
+
+
+class CdpMouse:
+    """A mouse that sends its events over a second DevTools connection without waiting for
+    each reply, as an operating system delivers a mouse to the browser.
+
+    Playwright's `mouse.move` waits until the page's renderer has handled the event, which on a
+    page that renders a few frames a second is a frame or more: a drag paced by it measured
+    its own round trips (16 moves of 600 in 10 s reached a 4 frames/s page), not the page.
+    The browser was launched with `DEBUGGING_PORT_FLAG`, on the profile in `profile_dir`.
+    """
+
+    def __init__(self, profile_dir: Path, timeout_s: float = 30.0) -> None:
+        from websockets.sync.client import connect
+
+        port_file = profile_dir / "DevToolsActivePort"
+        wait_until(port_file.exists, timeout_s, "Chromium's DevToolsActivePort file")
+        port = int(port_file.read_text().split()[0])
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=timeout_s) as r:
+            targets = json.load(r)
+        url = next(t for t in targets if t["type"] == "page")["webSocketDebuggerUrl"]
+        self._ws = connect(url, max_size=None, open_timeout=timeout_s)
+        self.sent = 0  # events sent
+        self.acked = 0  # replies: events the page's renderer has handled
+        self.errors: list[str] = []
+        self._pressed = False
+        self._reader = threading.Thread(target=self._read, name="cdp-mouse", daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        with contextlib.suppress(Exception):  # the connection closes with the browser
+            for message in self._ws:
+                reply = json.loads(message)
+                if "error" in reply:
+                    self.errors.append(str(reply["error"]))
+                self.acked += 1
+
+    def _send(self, kind: str, x: float, y: float) -> None:
+        self.sent += 1
+        params: dict[str, Any] = {
+            "type": kind,
+            "x": x,
+            "y": y,
+            "button": "left" if self._pressed or kind != "mouseMoved" else "none",
+            "buttons": 1 if self._pressed else 0,
+            "clickCount": 0 if kind == "mouseMoved" else 1,
+        }
+        self._ws.send(
+            json.dumps({"id": self.sent, "method": "Input.dispatchMouseEvent", "params": params})
+        )
+
+    def move(self, x: float, y: float) -> None:
+        """The pointer to (x, y) CSS pixels of the page (not waiting for the page)."""
+        self._send("mouseMoved", x, y)
+
+    def down(self, x: float, y: float) -> None:
+        """The left button pressed at (x, y)."""
+        self._pressed = True
+        self._send("mousePressed", x, y)
+
+    def up(self, x: float, y: float) -> None:
+        """The left button released at (x, y)."""
+        self._pressed = False
+        self._send("mouseReleased", x, y)
+
+    def wait_acked(self, timeout_s: float) -> None:
+        """Waits until the page handled every event sent."""
+        wait_until(lambda: self.acked >= self.sent, timeout_s, "the page to handle the mouse")
+
+    def close(self) -> None:
+        """Closes the connection (the browser stays)."""
+        self._ws.close()
+        self._reader.join(timeout=5.0)
 
 
 def project(
@@ -86,16 +172,19 @@ def wait_until(predicate: Callable[[], Any], timeout_s: float, what: str) -> Any
     raise TimeoutError(f"timed out after {timeout_s} s waiting for {what}")
 
 
-def open_page(context: Any, app: Any, timeout_s: float = 90.0) -> Any:
-    """Opens the app's page and waits for its canvas and its client; every later page action
-    (a click, a wait for a selector) may take up to `timeout_s` too."""
-    page = context.new_page()
+def open_page(
+    context: Any, app: Any, timeout_s: float = 90.0, query: str = "", page: Any = None
+) -> Any:
+    """Opens the app's page (`query`: e.g. "?fixedDpr=1"; in `page`, else a new one) and waits
+    for its canvas and its client; every later page action (a click, a wait for a selector)
+    may take up to `timeout_s` too."""
+    page = context.new_page() if page is None else page
     # Playwright's default of 30 s per action was not enough on the loaded 2-core VM: with the
     # page drawing by software GL, clicks on a visible, stable button timed out while the
     # renderer's main thread was busy (two browser test runs at once, CI of fb1effc).
     page.set_default_timeout(timeout_s * 1000)
     clients_before = len(app.server.get_clients())
-    page.goto(f"http://127.0.0.1:{app.config.web.port}")
+    page.goto(f"http://127.0.0.1:{app.config.web.port}/{query}")
     # A light page reloads itself once at a lower pixel ratio (web/panels.py's probe); it has
     # settled once it reported its WebGL renderer and the server sees exactly one more client.
     page.wait_for_function("() => window.__thRenderer !== undefined", timeout=timeout_s * 1000)
