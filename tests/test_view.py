@@ -94,8 +94,9 @@ def test_a_still_scene_pushes_nothing_to_the_page() -> None:
                 EngineSnapshot(),
                 handle_world_m=where,
                 tool_world_m=where,
-                master_target_world_m=where,
-                feedback_force_n=1e-6 * rng.standard_normal(3),
+                master_target_world_m=where + np.array([0.01, 0.0, 0.0]),
+                feedback_force_n=np.array([1.0, 0.0, 0.0]) + 1e-6 * rng.standard_normal(3),
+                predicted_normal=np.array([0.0, 0.0, -1.0]),
             )
 
         view.draw(snap(0.0))
@@ -111,6 +112,55 @@ def test_a_still_scene_pushes_nothing_to_the_page() -> None:
             assert view.scene_pushes >= first + 8
         finally:
             drawing.DRAW_EPS_M = original
+    finally:
+        with contextlib.redirect_stdout(sys.stderr):
+            server.stop()
+
+
+def test_arrows_without_length_are_hidden_and_come_back() -> None:
+    """Out of contact, with no feedback and the handle on its target, the contact, feedback
+    and normal arrows and the offset line are hidden (each still cost the page draw calls);
+    contact shows its arrow again, and a force jittering at the threshold does not toggle it."""
+    import contextlib
+    import sys
+    from dataclasses import replace
+
+    import viser
+
+    from teleop.config import Config
+    from teleop.engine import EngineSnapshot
+    from web.browser import free_port
+    from web.drawing import DRAW_EPS_M, SceneView
+
+    with contextlib.redirect_stdout(sys.stderr):
+        server = viser.ViserServer(host="127.0.0.1", port=free_port())
+    try:
+        view = SceneView(server, Config(), lambda event: None, "light")
+        at = np.array([0.4, 0.0, 0.3])
+        still = replace(
+            EngineSnapshot(), handle_world_m=at, tool_world_m=at, master_target_world_m=at
+        )
+        view.draw(still)
+        arrows = (view.contact_arrow, view.feedback_arrow, view.normal_arrow, view.offset_line)
+        assert [a.visible for a in arrows] == [False] * 4
+        assert view.hidden_segments == 4
+        force = np.array([0.0, 0.0, 2.0])  # 2 N: a 2 cm arrow
+        touching = replace(
+            still, in_contact=True, contact_point_world_m=at, contact_force_world_n=force
+        )
+        view.draw(touching)
+        assert view.contact_arrow.visible
+        np.testing.assert_allclose(view.contact_arrow.points, [[at, at + 0.01 * force]])
+        # a feedback arrow whose length jitters about DRAW_EPS_M (0.8 and 1.2 of it) stays
+        # hidden: no push a frame (it shows past twice the tolerance)
+        before = view.scene_pushes
+        for k in range(10):
+            length = DRAW_EPS_M * (1.0 + 0.2 * (-1) ** k)
+            view.draw(replace(touching, feedback_force_n=np.array([100 * length, 0.0, 0.0])))
+            assert not view.feedback_arrow.visible
+        assert view.scene_pushes == before
+        view.draw(replace(touching, feedback_force_n=np.array([100 * 2.4 * DRAW_EPS_M, 0, 0])))
+        assert view.feedback_arrow.visible
     finally:
         with contextlib.redirect_stdout(sys.stderr):
             server.stop()

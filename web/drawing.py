@@ -35,6 +35,12 @@ DRAW_EPS_RAD = 1e-4
 # a frame costs ~100 ms of CPU: a snapshot's last-digit jitter kept a still scene rendering.
 DRAW_EPS_M = 1e-4
 _NOTHING_SHOWN = np.zeros(0)  # no node value has this shape
+CLOUD_POINT_SIZE_M = 0.004
+# The light page's cloud: at most this many points. Software WebGL sets up each point as its own
+# primitive, and the scan's ~15 k points were most of a light frame's CPU in the GPU process
+# (python -m web.page_probe --scene static: ~40-70 ms of ~60-110 ms a frame; without the cloud
+# ~30-40 ms).
+LIGHT_CLOUD_POINTS = 2000
 
 
 def is_software_renderer(renderer: str) -> bool:
@@ -122,6 +128,19 @@ def cloud_colours(
     return (255 * rgb).astype(np.uint8)
 
 
+def cloud_for_visuals(
+    points_m: npt.NDArray[np.floating[Any]], colours: npt.NDArray[np.uint8], visuals: str
+) -> tuple[npt.NDArray[np.floating[Any]], npt.NDArray[np.uint8], float]:
+    """The cloud to draw (points, colours, point size in m): all of it in full mode; in light
+    mode every k-th point, k = ceil(N / LIGHT_CLOUD_POINTS), each sqrt(k) times as wide, so the
+    cloud still covers the surface it shows."""
+    n = points_m.shape[0]
+    if visuals != "light" or n <= LIGHT_CLOUD_POINTS:
+        return points_m, colours, CLOUD_POINT_SIZE_M
+    k = -(-n // LIGHT_CLOUD_POINTS)
+    return points_m[::k], colours[::k], CLOUD_POINT_SIZE_M * float(np.sqrt(k))
+
+
 class SceneView:
     """The scene nodes of the page and how they are drawn from an `EngineSnapshot`.
 
@@ -152,12 +171,14 @@ class SceneView:
         self.robot_switches = 0  # times the robot was drawn again for a new visual mode
         self.robot_updates = 0  # frames that moved the robot's links
         self.scene_pushes = 0  # handle, arrow and line updates sent to the page
+        self.hidden_segments = 0  # times an arrow or line was hidden for having no length
         self._pushed: dict[str, npt.NDArray[np.float64]] = {}  # what each node last showed
         self._on_drag = on_drag
         self._urdf: ViserUrdf | None = None
         self._cloud_node: Any = None
         self.object_nodes: dict[str, Any] = {}
         self.cloud_pushes = 0
+        self.cloud_points_drawn = 0  # points of the last cloud pushed
         self.build(config)
 
     def build(self, config: Config) -> None:
@@ -343,9 +364,11 @@ class SceneView:
         materials = scan.materials
         label_materials = [materials.get(name, "") for name in scan.label_names]
         colours = cloud_colours(points, labels, label_materials, colour_by)
+        points, colours, size_m = cloud_for_visuals(points, colours, self.visuals)
         self._cloud_node = self.server.scene.add_point_cloud(
-            "/scan/cloud", points, colours, point_size=0.004, point_shape="rounded"
+            "/scan/cloud", points, colours, point_size=size_m, point_shape="rounded"
         )
+        self.cloud_points_drawn = int(points.shape[0])
         self.cloud_pushes += 1
         return ""
 
@@ -360,24 +383,21 @@ class SceneView:
         if self._pushes("handle", handle_world):
             self.handle.position = tuple(handle_world)
         point, force = snap.contact_point_world_m, snap.contact_force_world_n
-        # Out of contact the arrow has no length: where it sits is not drawn, so not pushed.
-        contact = np.array([[point, point + 0.01 * force]] if snap.in_contact else [[point, point]])
-        if self._pushes("contact", contact if snap.in_contact else np.zeros((1, 2, 3))):
-            self.contact_arrow.points = contact
+        # Out of contact the arrow has no length: hidden (where it sits is not drawn).
+        tip = point + 0.01 * force if snap.in_contact else point
+        self._segment(self.contact_arrow, "contact", np.array([[point, tip]]))
         feedback = snap.feedback_force_n
         arrow = np.array([[handle_world, handle_world + 0.01 * feedback]])
-        if self._pushes("feedback", arrow):
-            self.feedback_arrow.points = arrow
+        self._segment(self.feedback_arrow, "feedback", arrow)
         # The assist's predicted normal (into the surface), 5 cm long, from the tool's centre.
         tool = snap.tool_world_m
-        normal = np.array([[tool, tool + 0.05 * snap.predicted_normal]])
-        if self._pushes("normal", normal):
-            self.normal_arrow.points = normal
+        self._segment(
+            self.normal_arrow, "normal", np.array([[tool, tool + 0.05 * snap.predicted_normal]])
+        )
         # The offset between the operator's target and the handle it pulls: contact pushes the
         # handle off the target (with a device master), and this line shows by how much.
         offset = np.array([[snap.master_target_world_m, handle_world]])
-        if self._pushes("offset", offset):
-            self.offset_line.points = offset
+        self._segment(self.offset_line, "offset", offset)
         if snap.faulted:
             self.fault_ghost.position = tuple(snap.fault_pose_world_m)
         if self.fault_ghost.visible != snap.faulted:
@@ -393,6 +413,21 @@ class SceneView:
             return False
         self._pushed[key] = np.array(value, dtype=float)
         return True
+
+    def _segment(self, node: Any, key: str, segments: npt.NDArray[np.float64]) -> None:
+        """An arrow's or line's (1, 2, 3) points, pushed when they moved; hidden while shorter
+        than DRAW_EPS_M: a zero-length arrow still cost the page its draw calls (each ~0.5-1 ms
+        of a frame's CPU on software WebGL, python -m web.page_probe)."""
+        length = float(np.linalg.norm(segments[:, 1] - segments[:, 0], axis=-1).max())
+        # Shown past twice the tolerance, hidden under it: a length jittering at the threshold
+        # does not toggle it every frame. nan: not >, hidden.
+        visible = length > (DRAW_EPS_M if node.visible else 2 * DRAW_EPS_M)
+        if visible and self._pushes(key, segments):
+            node.points = segments
+        if node.visible != visible:
+            node.visible = visible
+            self.scene_pushes += 1
+            self.hidden_segments += not visible
 
     def _pushes(self, key: str, value: npt.NDArray[np.float64]) -> bool:
         """`_moved` at `DRAW_EPS_M` for a handle, arrow or line, counted in `scene_pushes`."""
