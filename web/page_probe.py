@@ -414,12 +414,20 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     if args.drag != "none" and args.scene != "session":
         p.error("--drag needs --scene session (the gizmo is the session's)")
-    if args.scene == "static" and not args.cloud.exists():
-        save_scan_cloud(args.cloud)
     drop = tuple(x for x in args.drop.split(",") if x)
     if any(x not in DROPPABLE for x in drop) or (drop and args.scene != "static"):
         p.error(f"--drop: static only, of {', '.join(DROPPABLE)}")
-    r = probe(
+    # viser logs its connections on stdout: stdout keeps the one JSON object
+    with contextlib.redirect_stdout(sys.stderr):
+        r = _run(args, drop)
+    print(json.dumps(r) if args.json else json.dumps(r, indent=1))
+
+
+def _run(args: argparse.Namespace, drop: tuple[str, ...]) -> dict[str, Any]:
+    """The probe for parsed arguments (saving the scan cloud first where it is missing)."""
+    if args.scene == "static" and not args.cloud.exists():
+        save_scan_cloud(args.cloud)
+    return probe(
         args.scene,
         args.seconds,
         args.dpr,
@@ -432,7 +440,6 @@ def main(argv: list[str] | None = None) -> None:
         args.cloud_shape,
         args.settle_s,
     )
-    print(json.dumps(r) if args.json else json.dumps(r, indent=1))
 
 
 if __name__ == "__main__":
