@@ -305,3 +305,102 @@ def test_the_disturbance_is_bounded_and_forgotten_off_the_surface() -> None:
     off = InnerLoopState(k, _K_LOOP, 0.0, 0.0)  # bounced off: no force, the tool at the demand
     after = mpc.solve(e, 0.0, effective_stiffness(k, _K_LOOP), 5.0, _T, None, off)
     assert mpc.disturbance_n == 0.0 and after > e  # it presses back in
+
+
+# -- issue 18: the model's stiffness where the EKF reads an edge as softness --------------------
+
+_WOOD_E_STAR, _GEL_E_STAR = 0.8e9 / (1 - 0.3**2), 2e6 / (1 - 0.48**2)
+
+
+def test_the_stiffer_model_takes_the_named_materials_tangent_over_a_softer_ekf() -> None:
+    from scene.contact_laws import hertz_gain
+
+    # Rolling off the wood's corner (run 2, 5 N) the tool sinks ~1 mm at a held force and the
+    # EKF, its surface anchored, reads that as a soft spring (1.8e5 down to 5e3 N/m) while the
+    # corner is still rigid: with the EKF's k the plan rang at the speed bound (2 <-> 6 N).
+    # The stiffer of the EKF's and the named wood's eq 11 tangent is rigid for the model.
+    wood = hertz_gain(_WOOD_E_STAR, 0.025)
+    stiffer = MpcConfig(inner_loop_model="second_order", model_stiffness="stiffer")
+    assert np.abs(_press_rigid(stiffer, 1e4, wood)[50:] - 5.0).max() < 0.01
+    ekf = replace(stiffer, model_stiffness="ekf")
+    assert _press_rigid(ekf, 1e4, wood)[50:].std() > 0.5
+    # Where the EKF reads stiffer than the tangent, its estimate stays (the sponge's 1.0 vs
+    # 0.95 kN/m): the model is the stiffer of the two, not the tangent.
+    gel = hertz_gain(_GEL_E_STAR, 0.025)
+    assert np.abs(_press_rigid(stiffer, 1e7, gel)[50:] - 5.0).max() < 0.01
+    assert _press_rigid(replace(stiffer, model_stiffness="hertz"), 1e7, gel)[50:].std() > 0.5
+
+
+def _press_rigid_handoff(config: MpcConfig, switch: int, periods: int) -> np.ndarray:
+    """`_press_rigid` with the named material switching from wood to silica gel at period
+    `switch` while the plant stays rigid (the wood's corner still carries, the sensor names the
+    gel, which carries more): the force after each period."""
+    from scene.contact_laws import hertz_gain
+    from teleop.control.force_laws import InnerLoopState
+
+    wood, gel = hertz_gain(_WOOD_E_STAR, 0.025), hertz_gain(_GEL_E_STAR, 0.025)
+    mpc, e, forces = MpcSolver(config), 0.0, []
+    for j in range(periods):
+        plant = InnerLoopState(1e4, _K_LOOP, e, 0.0, wood if j < switch else gel)
+        force = _K_LOOP * max(e, 0.0)
+        e = mpc.solve(e, force, effective_stiffness(1e4, _K_LOOP), 5.0, _T, None, plant)
+        forces.append(_K_LOOP * max(e, 0.0))
+    return np.array(forces)
+
+
+def test_the_model_keeps_the_stiffest_material_named_within_its_memory() -> None:
+    # Past an edge the tool presses both slabs for 35-50 ms (run 2's step down, run 3's step up,
+    # run 0 at 15 N): the sensor names the gel while the wood still carries, and the gel's
+    # tangent rang the plan against the rigid corner. Kept for 25 periods (0.1 s), the stiffest
+    # material named holds the model rigid through the handoff; then the gel's law is the model.
+    config = MpcConfig(
+        inner_loop_model="second_order", model_stiffness="stiffer", material_memory_periods=25
+    )
+    kept = _press_rigid_handoff(config, 50, 120)
+    assert np.abs(kept[50:74] - 5.0).max() < 0.01
+    assert kept[80:].std() > 0.5  # the memory expires: on the gel's law a rigid plant rings
+    forgotten = _press_rigid_handoff(replace(config, material_memory_periods=0), 50, 120)
+    assert np.abs(forgotten[50:74] - 5.0).max() > 1.0
+
+
+def _press_receding(config: MpcConfig, k: float, surface_m_s: float) -> np.ndarray:
+    """The MPC pressing a spring k through the second-order joint loop (integrated at 0.1 ms)
+    whose surface recedes at `surface_m_s` from period 50 on (the tool rolling off a corner):
+    the plant's force rate over the period is what the estimator hands it. Force per period."""
+    import math
+
+    from teleop.control.force_laws import InnerLoopState
+
+    w = 2.0 * math.pi * config.loop_bandwidth_hz
+    mass, sub = _K_LOOP / w**2, 40
+    h = _T / sub
+    mpc, x, xd, s, e, before, forces = MpcSolver(config), 0.0, 0.0, 0.0, 0.0, 0.0, []
+    for j in range(150):
+        force = k * max(x - s, 0.0)
+        rate = (force - before) / _T if before > 0.0 and force > 0.0 else float("nan")
+        before = force
+        plant = InnerLoopState(k, _K_LOOP, e - x, xd, float("nan"), rate)
+        e = mpc.solve(e, force, effective_stiffness(k, _K_LOOP), 5.0, _T, None, plant)
+        for _ in range(sub):
+            s += surface_m_s * h if j >= 50 else 0.0
+            acc = w * w * (e - x) - 2.0 * w * xd - k * max(x - s, 0.0) / mass
+            xd += h * acc
+            x += h * xd
+        forces.append(k * max(x - s, 0.0))
+    return np.array(forces)
+
+
+def test_the_model_reads_the_contacts_rate_from_the_force_where_the_surface_moves() -> None:
+    # Rolling off the wood's corner the tool's centre sinks at ~5 mm/s with the force held: its
+    # speed is no compression, yet the model took it as one (the first step past the corner
+    # predicted 5.1 N and got 2.3 N). From the force's own rate, F'/k, the model sees the
+    # surface go: the force under a surface receding at 5 mm/s stays nearer F_d.
+    config = MpcConfig(inner_loop_model="second_order", depth_rate_source="force")
+    for k in (1e4, 1e5):
+        ours = 5.0 - _press_receding(config, k, 0.005)[60:].min()
+        tool = 5.0 - _press_receding(replace(config, depth_rate_source="tool"), k, 0.005)[60:].min()
+        assert ours < 0.55 * tool, (k, ours, tool)
+    # Its cost, stated: over the period the rate lags half a period, and a static press on a
+    # plant that is exactly the model keeps a small ring (the tool's speed leaves none).
+    static = _press_receding(config, 1e5, 0.0)[50:]
+    assert 0.05 < np.abs(static - 5.0).max() < 0.3

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -93,7 +93,27 @@ class MpcConfig:
             crossed worse (15 N wood|gel 4.5 vs 1.1 N, 5 N sponge SD 0.80 vs 0.36 N, seed 0):
             past an edge the tool presses the rigid corner and the next slab at once, the
             sensor names the slab carrying more force, and the slab's law is the wrong model
-            there, where the EKF's estimate of what the tool feels is not.
+            there, where the EKF's estimate of what the tool feels is not. Or "stiffer": the
+            stiffer of the EKF's and that tangent (issue 18): a model softer than the plant
+            makes the plan overshoot each step (it rang at the speed bound, 2 <-> 6 N, rolling
+            off the wood's corner, where the EKF, its surface anchored, read the held force's
+            1 mm sink as a 5-10 kN/m spring), a stiffer one only slows it; where the two
+            disagree the model takes the stiffer.
+        model_stiffness_scale: the model's k is the chosen stiffness times this (1.5: eq 11's
+            tangent over the secant the EKF's linear spring reads; measured, not kept).
+        depth_rate_source: the model's initial depth rate: "tool" (the tool's speed along the
+            normal), or the force's own rate over k, "force" (over the period, the MPC's own
+            samples) or "force_tick" (over the last tick): at an edge the surface moves under
+            the tool (it rolls off the wood's corner at ~5 mm/s), whose speed is then no
+            compression rate: the first step past the corner predicted 5.1 N from it and got
+            2.3 N. "force" lags half a period: on a plant that is exactly the model it leaves a
+            small ring a static press does not have (+-0.03 N at 1e4 N/m, +-0.2 N at 1e5);
+            "force_tick" has none there but reads pybullet's one-tick contact spikes at the
+            edges (crossed worse: 5 N runs 0-3 wood|gel 4.0 / 1.5 / 3.1 / 5.7 N).
+        material_memory_periods: the Hertz law the model reads is the stiffest of the materials
+            named within this many periods (0: the one named now): past an edge the tool
+            presses both slabs for 35-50 ms and the sensor names the one carrying more, the
+            soft one while the rigid corner still carries part.
     """
 
     horizon: int = 10
@@ -111,10 +131,19 @@ class MpcConfig:
     disturbance_limit_share: float = 0.25
     rigid_above_cap: bool = True
     model_stiffness: str = "ekf"
+    model_stiffness_scale: float = 1.0
+    depth_rate_source: str = "tool"
+    material_memory_periods: int = 0
 
     def __post_init__(self) -> None:
-        if self.model_stiffness not in ("ekf", "hertz"):
-            raise ValueError(f"MpcConfig.model_stiffness {self.model_stiffness!r}: ekf or hertz")
+        if self.model_stiffness not in ("ekf", "hertz", "stiffer"):
+            raise ValueError(
+                f"MpcConfig.model_stiffness {self.model_stiffness!r}: ekf, hertz or stiffer"
+            )
+        if self.depth_rate_source not in ("tool", "force", "force_tick"):
+            raise ValueError(
+                f"MpcConfig.depth_rate_source {self.depth_rate_source!r}: tool, force or force_tick"
+            )
 
 
 @dataclass(frozen=True)
@@ -134,6 +163,8 @@ class LawInput:
         hertz_gain: K of eq 11's F = K d^(3/2) for the material under the tool (cfe; nan before
             a material is known).
         depth_rate_m_s: the tool's speed into the surface (mpc's second-order model).
+        force_rate_n_s: the sensed normal force's rate over the last tick (mpc's second-order
+            model with `depth_rate_source="force"`; nan before two readings).
     """
 
     force_n: float
@@ -145,6 +176,7 @@ class LawInput:
     joints: JointLimits | None = None
     hertz_gain: float = float("nan")
     depth_rate_m_s: float = 0.0
+    force_rate_n_s: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -180,6 +212,7 @@ class MpcSolver:
     _nnz: tuple[int, int] = (-1, -1)
     disturbance_n: float = 0.0
     _predicted_n: float | None = None
+    _gains: list[float] = field(default_factory=list)
 
     def solve(
         self,
@@ -195,6 +228,11 @@ class MpcSolver:
         what the "second_order" model starts from (without it, the lag model is used)."""
         c = self.config
         n = c.horizon
+        if c.material_memory_periods > 0 and plant is not None:
+            if not math.isnan(plant.hertz_gain):
+                self._gains = [*self._gains, plant.hertz_gain][-c.material_memory_periods :]
+            if self._gains:
+                plant = replace(plant, hertz_gain=max(self._gains))
         if c.inner_loop_model == "second_order" and plant is not None:
             G, g, e_zero, k_eff = _second_order_response(c, plant, e0, force_n, period_s, desired_n)
         else:
@@ -297,6 +335,7 @@ class InnerLoopState:
         loop_error_m: the demand's depth less the tool's (along the normal).
         depth_rate_m_s: the tool's depth rate (into the surface).
         hertz_gain: K of eq 11 for the material under the tool (inf: rigid; nan: unknown).
+        force_rate_n_s: the sensed force's rate over the last tick (nan: unknown).
     """
 
     contact_stiffness_n_per_m: float
@@ -304,6 +343,7 @@ class InnerLoopState:
     loop_error_m: float
     depth_rate_m_s: float
     hertz_gain: float = float("nan")
+    force_rate_n_s: float = float("nan")
 
 
 def _lag_response(
@@ -355,6 +395,12 @@ def _second_order_response(
     n = c.horizon
     k_loop = plant.loop_stiffness_n_per_m
     k = plant.contact_stiffness_n_per_m
+    if c.model_stiffness == "stiffer" and not math.isnan(plant.hertz_gain):
+        if not math.isfinite(plant.hertz_gain):
+            return _rigid_response(c, plant, e0, force_n)
+        f_ref = max(force_n, 0.1 * desired_n)
+        tangent = 1.5 * plant.hertz_gain ** (2.0 / 3.0) * f_ref ** (1.0 / 3.0)
+        k = max(k, tangent) if k > 0 and math.isfinite(k) else tangent
     if c.model_stiffness == "hertz" and not math.isnan(plant.hertz_gain):
         # Eq 11's Hertz law of the material under the tool (the model CFE reads), its tangent
         # dF/dd = 1.5 K^(2/3) F^(1/3) at the measured force (at least a tenth of F_d, where the
@@ -363,6 +409,7 @@ def _second_order_response(
             return _rigid_response(c, plant, e0, force_n)
         f_ref = max(force_n, 0.1 * desired_n)
         k = 1.5 * plant.hertz_gain ** (2.0 / 3.0) * f_ref ** (1.0 / 3.0)
+    k = k * c.model_stiffness_scale
     if c.rigid_above_cap and k > c.model_stiffness_cap_n_per_m and math.isfinite(k):
         return _rigid_response(c, plant, e0, force_n)
     k = min(k, c.model_stiffness_cap_n_per_m) if k > 0 and math.isfinite(k) else k_loop
@@ -371,7 +418,10 @@ def _second_order_response(
     # force estimate: the measured force read through the contact's stiffness).
     x_rel = max(force_n, 0.0) / k
     surface = e0 - plant.loop_error_m - x_rel
-    s = np.array([x_rel, plant.depth_rate_m_s])
+    rate = plant.depth_rate_m_s
+    if c.depth_rate_source != "tool" and math.isfinite(plant.force_rate_n_s):
+        rate = plant.force_rate_n_s / k
+    s = np.array([x_rel, rate])
     impulse = np.zeros(n)  # (Ad^m Bd)[0], m = 0..n-1
     Am = np.eye(2)
     free = np.zeros(n)
@@ -512,6 +562,12 @@ class ContactEstimator:
         self._touching = False
         self._body = ""
         self.surfaces = 0
+        # The sensed normal force of the last two ticks (along the pressing normal) and the
+        # tick: the MPC's model reads the contact's rate from them (`depth_rate_source`).
+        self._normal_force_n = (float("nan"), float("nan"))
+        self._dt_s = float("nan")
+        self._ticks = 0
+        self._period_force = (float("nan"), 0)  # the force at the last period's reading, tick
         self._warm_kernels()
 
     def _warm_kernels(self) -> None:
@@ -536,6 +592,11 @@ class ContactEstimator:
         `normal_in` is the controller's pressing direction (into the surface; None: the contact's
         normal is the first force's direction)."""
         self._track_surface(dyn, sensed, normal_in)
+        if normal_in is not None:
+            f = 0.0 if sensed is None else float(-sensed.force_world_n @ normal_in)
+            self._normal_force_n = (self._normal_force_n[1], f)
+            self._dt_s = dt_s
+            self._ticks += 1
         if self.state is None or tau_prev is None:
             return
         # The first contact set the geometry and the state; every later tick has a sensed record.
@@ -653,6 +714,24 @@ class ContactEstimator:
             Jv.T @ s_n,
             robot.tau_max_nm,
         )
+        before, now = self._normal_force_n
+        ticks = 1
+        if self.mpc.config.depth_rate_source == "force":  # over the period: the MPC's samples
+            before, last_tick = self._period_force
+            ticks = max(self._ticks - last_tick, 1)
+            self._period_force = (now, self._ticks)
+        force_rate = float("nan")
+        if before > 0.0 and now > 0.0:
+            force_rate = (now - before) / (ticks * self._dt_s)
         return LawInput(
-            force, depth, k, lam_nn * self.omega**2, hertz_depth, impedance, joints, gain, rate
+            force,
+            depth,
+            k,
+            lam_nn * self.omega**2,
+            hertz_depth,
+            impedance,
+            joints,
+            gain,
+            rate,
+            force_rate,
         )

@@ -387,6 +387,7 @@ def _amendment(
                 loop_error_m,
                 inp.depth_rate_m_s,
                 inp.hertz_gain,
+                inp.force_rate_n_s,
             )
             new_depth = mpc.solve(*args, plant)
         else:

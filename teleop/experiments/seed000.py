@@ -646,7 +646,20 @@ TUNED_HYBRID: dict[str, dict[str, Any]] = {
 # N (kept: 0.3). Without it the EKF's estimate, left at its cap after the wood, had the model
 # call the sponge rigid and nothing integrated the miss (sponge 3.2 N at 5 N, 8.7 N at 15 N).
 # Its cost: wood's SD at 5 N 0.31 -> 1.16 N. The speed weight x10 / x100 moved <= 0.1 N.
-TUNED_MPC: dict[str, Any] = {"inner_loop_model": "second_order", "disturbance_gain": 0.3}
+# Then (issue 18, the EKF reading each slab, 2f9a38f) the model's stiffness at the edges, partial
+# crossings to y = -5 cm (wood|gel), 5 N, runs 0-7, max |F - F_des| there: the EKF's k 4.41 /
+# 5.87 / 5.95 / 4.61 (runs 0-3); the stiffer of it and the named material's tangent 1.67 / 4.22
+# / 1.81 / 5.28 / 4.70 / 2.14 / 8.44 / 1.44; with the force's rate as the depth rate 1.19 / 1.54
+# / 1.58 / 4.02 / 3.78 / 1.67 / 4.56 / 1.64; with the stiffest material of the last 25 periods
+# 1.11 / 0.79 / 0.86 / 2.96 / 2.28 / 0.44 / 0.46 / 0.90 (runs 3, 4, the step up onto the gel:
+# F_z is held at 5.0-5.75 N, the rest is the gel's side pushing against the traverse).
+TUNED_MPC: dict[str, Any] = {
+    "inner_loop_model": "second_order",
+    "disturbance_gain": 0.3,
+    "model_stiffness": "stiffer",
+    "depth_rate_source": "force",
+    "material_memory_periods": 25,
+}
 
 
 # Each run's slabs differ from the nominal ones by more than sensor noise (issue 18): every slab's
