@@ -18,7 +18,7 @@ from haptics.renderer import HapticRenderer, RendererParams, RenderInput, Render
 from scene.config import CONTACT_SURFACES
 from scene.contact import ContactRecord
 from scene.frozen import fast_init
-from scene.materials import get_material
+from scene.materials import Material, UnknownMaterialError, get_material
 from scene.robots import RobotModel, load_robot, tool_pose
 from scene.world import PhysicsWorld, ToolTerms
 from teleop.config import Config
@@ -624,6 +624,24 @@ class Session:
         stage[4], stage[5], stage[6], stage[7] = t5 - t4, t6 - t5, t7 - t6, t8 - t7
         return snapshot
 
+    def model_material(self, body: str) -> Material:
+        """The material the controllers' models read for the object `body`: the catalogue's
+        entry of its name (000's predefined Table 2), not the one the simulation runs.
+
+        A run of seed 000 draws each slab's modulus (`scene.slab_modulus_factors`): the drawn
+        value is the simulation's truth, which CFE's Hertz model and the MPC's must not be
+        handed (the EKF estimates the stiffness; the models know only the predefined material).
+        A material with no catalogue entry (a ramp's blend of two) is read as it is.
+
+        Raises:
+            KeyError: no object is named `body`.
+        """
+        truth = self.world.materials()[body]
+        try:
+            return get_material(truth.name, self.config.scene.material_set)
+        except UnknownMaterialError:
+            return truth
+
     def _fault_step(self, master_m: npt.NDArray[np.float64]) -> None:
         """While a hold-tier fault holds: the mapping clutched at the pre-fault master pose;
         released once the feedback has faded out and the master is back near that pose, or
@@ -680,7 +698,7 @@ class Session:
             law_input = None
             if estimator is not None:
                 body = self._sensed.body if self._sensed is not None else ""
-                material = self.renderer.params.terms_for(body).material if body else None
+                material = self.model_material(body) if body else None
                 law_input = estimator.law_input(
                     dyn, self._sensed, h.s_n, material, cfg.desired_force_n
                 )

@@ -108,3 +108,22 @@ def test_a_ramped_muscle_is_part_way_between_its_two_states_by_hand() -> None:
     assert blend_materials(relaxed, contracted, 1.0) == contracted
     with pytest.raises(ValueError, match="s must be in"):
         blend_materials(relaxed, contracted, 1.5)
+
+
+def test_the_controllers_models_read_the_catalogue_not_the_drawn_modulus(panda: RobotModel) -> None:
+    # CFE's Hertz model and the MPC's read Session.model_material; the simulation runs the draw.
+    from teleop.config import Config
+    from teleop.session import Session
+
+    factors = (1.0, 2.0, 0.5, 1.0)
+    base = Config()
+    config = replace(base, scene=replace(base.scene, preset="slabs", slab_modulus_factors=factors))
+    with Session(config, robot=panda) as session:
+        truth = session.world.materials()
+        for i, (name, f) in enumerate(zip(SLABS.slab_materials, factors, strict=True)):
+            body = f"slab_{i}_{name}"
+            catalogue = get_material(name, config.scene.material_set)
+            assert truth[body].youngs_modulus_pa == pytest.approx(f * catalogue.youngs_modulus_pa)
+            assert session.model_material(body) == catalogue
+        with pytest.raises(KeyError):
+            session.model_material("no_such_body")
