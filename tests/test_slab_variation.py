@@ -127,3 +127,33 @@ def test_the_controllers_models_read_the_catalogue_not_the_drawn_modulus(panda: 
             assert session.model_material(body) == catalogue
         with pytest.raises(KeyError):
             session.model_material("no_such_body")
+
+
+@pytest.mark.slow
+def test_cfe_in_a_drawn_run_is_handed_the_catalogue_material(panda: RobotModel) -> None:
+    # End to end: the hybrid controller's law input (teleop.session) goes through
+    # model_material, so the estimator CFE reads from holds the catalogue's material.
+    from teleop.config import Config
+    from teleop.experiments.seed000 import _continuous_config, slab_draw
+    from teleop.master.sources import WaypointPath
+    from teleop.runtime import run_deterministic
+    from teleop.session import Session
+
+    config: Config = _continuous_config("panda", "cfe", 5.0, 25.0, slab_draw(0))
+    z = -config.scene.clearance_m
+    times = np.array([0.0, 2.0, 3.0])
+    points = np.array([[0.0, 0.0, z], [0.0, -0.1, z], [0.0, -0.1, z]])
+    path = WaypointPath(times, points / config.teleop.mapping.scale, blend="linear")
+    with Session(config, source=path, robot=panda) as session:
+        run_deterministic(session, 3000)
+        estimator = session.contact_estimator
+        assert estimator is not None and estimator.material is not None  # it touched a slab
+        name = estimator.material.name
+        truth = next(
+            m
+            for body, m in session.world.materials().items()
+            if body.startswith("slab_") and m.name == name
+        )
+    catalogue = get_material(name, config.scene.material_set)
+    assert truth.youngs_modulus_pa != pytest.approx(catalogue.youngs_modulus_pa)  # drawn
+    assert estimator.material == catalogue
