@@ -99,17 +99,16 @@ class MpcConfig:
             off the wood's corner, where the EKF, its surface anchored, read the held force's
             1 mm sink as a 5-10 kN/m spring), a stiffer one only slows it; where the two
             disagree the model takes the stiffer.
-        model_stiffness_scale: the model's k is the chosen stiffness times this (1.5: eq 11's
-            tangent over the secant the EKF's linear spring reads; measured, not kept).
         depth_rate_source: the model's initial depth rate: "tool" (the tool's speed along the
-            normal), or the force's own rate over k, "force" (over the period, the MPC's own
-            samples) or "force_tick" (over the last tick): at an edge the surface moves under
-            the tool (it rolls off the wood's corner at ~5 mm/s), whose speed is then no
-            compression rate: the first step past the corner predicted 5.1 N from it and got
-            2.3 N. "force" lags half a period: on a plant that is exactly the model it leaves a
-            small ring a static press does not have (+-0.03 N at 1e4 N/m, +-0.2 N at 1e5);
-            "force_tick" has none there but reads pybullet's one-tick contact spikes at the
-            edges (crossed worse: 5 N runs 0-3 wood|gel 4.0 / 1.5 / 3.1 / 5.7 N).
+            normal), or "force", the force's own rate over k across the period (the MPC's own
+            samples): at an edge the surface moves under the tool (it rolls off the wood's
+            corner at ~5 mm/s), whose speed is then no compression rate: the first step past
+            the corner predicted 5.1 N from it and got 2.3 N. "force" lags half a period: on a
+            plant that is exactly the model it leaves a small ring a static press does not have
+            (+-0.03 N at 1e4 N/m, +-0.2 N at 1e5). Measured and not kept (BENCHMARKS.md, issue
+            18): the rate over the last tick, which reads pybullet's one-tick contact spikes at
+            the edges (5 N runs 0-3 wood|gel 4.0 / 1.5 / 3.1 / 5.7 N), and the chosen stiffness
+            x 1.5 (the tangent over the secant the EKF's spring reads).
         material_memory_periods: the Hertz law the model reads is the stiffest of the materials
             named within this many periods (0: the one named now): past an edge the tool
             presses both slabs for 35-50 ms and the sensor names the one carrying more, the
@@ -131,7 +130,6 @@ class MpcConfig:
     disturbance_limit_share: float = 0.25
     rigid_above_cap: bool = True
     model_stiffness: str = "ekf"
-    model_stiffness_scale: float = 1.0
     depth_rate_source: str = "tool"
     material_memory_periods: int = 0
 
@@ -140,9 +138,9 @@ class MpcConfig:
             raise ValueError(
                 f"MpcConfig.model_stiffness {self.model_stiffness!r}: ekf, hertz or stiffer"
             )
-        if self.depth_rate_source not in ("tool", "force", "force_tick"):
+        if self.depth_rate_source not in ("tool", "force"):
             raise ValueError(
-                f"MpcConfig.depth_rate_source {self.depth_rate_source!r}: tool, force or force_tick"
+                f"MpcConfig.depth_rate_source {self.depth_rate_source!r}: tool or force"
             )
 
 
@@ -163,8 +161,8 @@ class LawInput:
         hertz_gain: K of eq 11's F = K d^(3/2) for the material under the tool (cfe; nan before
             a material is known).
         depth_rate_m_s: the tool's speed into the surface (mpc's second-order model).
-        force_rate_n_s: the sensed normal force's rate over the last tick (mpc's second-order
-            model with `depth_rate_source="force"`; nan before two readings).
+        force_rate_n_s: the sensed normal force's rate over the MPC's period (its second-order
+            model with `depth_rate_source="force"`; nan otherwise and before two readings).
     """
 
     force_n: float
@@ -335,7 +333,7 @@ class InnerLoopState:
         loop_error_m: the demand's depth less the tool's (along the normal).
         depth_rate_m_s: the tool's depth rate (into the surface).
         hertz_gain: K of eq 11 for the material under the tool (inf: rigid; nan: unknown).
-        force_rate_n_s: the sensed force's rate over the last tick (nan: unknown).
+        force_rate_n_s: the sensed force's rate over the period (nan: unknown).
     """
 
     contact_stiffness_n_per_m: float
@@ -395,21 +393,16 @@ def _second_order_response(
     n = c.horizon
     k_loop = plant.loop_stiffness_n_per_m
     k = plant.contact_stiffness_n_per_m
-    if c.model_stiffness == "stiffer" and not math.isnan(plant.hertz_gain):
-        if not math.isfinite(plant.hertz_gain):
-            return _rigid_response(c, plant, e0, force_n)
-        f_ref = max(force_n, 0.1 * desired_n)
-        tangent = 1.5 * plant.hertz_gain ** (2.0 / 3.0) * f_ref ** (1.0 / 3.0)
-        k = max(k, tangent) if k > 0 and math.isfinite(k) else tangent
-    if c.model_stiffness == "hertz" and not math.isnan(plant.hertz_gain):
+    if c.model_stiffness != "ekf" and not math.isnan(plant.hertz_gain):
         # Eq 11's Hertz law of the material under the tool (the model CFE reads), its tangent
         # dF/dd = 1.5 K^(2/3) F^(1/3) at the measured force (at least a tenth of F_d, where the
         # tangent of an unloaded contact would vanish); a rigid material (K = inf) is rigid.
         if not math.isfinite(plant.hertz_gain):
             return _rigid_response(c, plant, e0, force_n)
         f_ref = max(force_n, 0.1 * desired_n)
-        k = 1.5 * plant.hertz_gain ** (2.0 / 3.0) * f_ref ** (1.0 / 3.0)
-    k = k * c.model_stiffness_scale
+        tangent = 1.5 * plant.hertz_gain ** (2.0 / 3.0) * f_ref ** (1.0 / 3.0)
+        ekf_known = k > 0 and math.isfinite(k)
+        k = max(k, tangent) if c.model_stiffness == "stiffer" and ekf_known else tangent
     if c.rigid_above_cap and k > c.model_stiffness_cap_n_per_m and math.isfinite(k):
         return _rigid_response(c, plant, e0, force_n)
     k = min(k, c.model_stiffness_cap_n_per_m) if k > 0 and math.isfinite(k) else k_loop
@@ -562,12 +555,11 @@ class ContactEstimator:
         self._touching = False
         self._body = ""
         self.surfaces = 0
-        # The sensed normal force of the last two ticks (along the pressing normal) and the
-        # tick: the MPC's model reads the contact's rate from them (`depth_rate_source`).
-        self._normal_force_n = (float("nan"), float("nan"))
+        # Ticks seen, and the normal force and tick of the last period's reading: the MPC's
+        # model reads the contact's rate from them (`depth_rate_source="force"`).
         self._dt_s = float("nan")
         self._ticks = 0
-        self._period_force = (float("nan"), 0)  # the force at the last period's reading, tick
+        self._period_force = (float("nan"), 0)
         self._warm_kernels()
 
     def _warm_kernels(self) -> None:
@@ -592,11 +584,8 @@ class ContactEstimator:
         `normal_in` is the controller's pressing direction (into the surface; None: the contact's
         normal is the first force's direction)."""
         self._track_surface(dyn, sensed, normal_in)
-        if normal_in is not None:
-            f = 0.0 if sensed is None else float(-sensed.force_world_n @ normal_in)
-            self._normal_force_n = (self._normal_force_n[1], f)
-            self._dt_s = dt_s
-            self._ticks += 1
+        self._dt_s = dt_s
+        self._ticks += 1
         if self.state is None or tau_prev is None:
             return
         # The first contact set the geometry and the state; every later tick has a sensed record.
@@ -714,15 +703,12 @@ class ContactEstimator:
             Jv.T @ s_n,
             robot.tau_max_nm,
         )
-        before, now = self._normal_force_n
-        ticks = 1
+        force_rate = float("nan")
         if self.mpc.config.depth_rate_source == "force":  # over the period: the MPC's samples
             before, last_tick = self._period_force
-            ticks = max(self._ticks - last_tick, 1)
-            self._period_force = (now, self._ticks)
-        force_rate = float("nan")
-        if before > 0.0 and now > 0.0:
-            force_rate = (now - before) / (ticks * self._dt_s)
+            self._period_force = (force, self._ticks)
+            if before > 0.0 and force > 0.0:
+                force_rate = (force - before) / (max(self._ticks - last_tick, 1) * self._dt_s)
         return LawInput(
             force,
             depth,
