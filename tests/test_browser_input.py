@@ -11,8 +11,6 @@ import pytest
 playwright_api = pytest.importorskip("playwright.sync_api", reason="pip install playwright")
 from web.browser import (  # noqa: E402
     CHROMIUM,
-    CHROMIUM_FLAGS,
-    DEBUGGING_PORT_FLAG,
     CdpMouse,
     launch,
 )
@@ -38,7 +36,7 @@ addEventListener('pointerup', () => __seen.ups++);
 
 def test_every_move_sent_unawaited_reaches_the_page(tmp_path):
     with playwright_api.sync_playwright() as pw:
-        context = launch(pw, tmp_path, 400, 300, flags=[*CHROMIUM_FLAGS, DEBUGGING_PORT_FLAG])
+        context = launch(pw, tmp_path, 400, 300, devtools=True)
         page = context.pages[0] if context.pages else context.new_page()
         # Served from loopback, a secure context: getCoalescedEvents exists only there.
         page.route(

@@ -19,8 +19,6 @@ from teleop.config_io import apply_overrides
 from teleop.engine import EngineConfig
 from web.app import GRAPHICS_HZ, TeleopApp
 from web.browser import (
-    CHROMIUM_FLAGS,
-    DEBUGGING_PORT_FLAG,
     CdpMouse,
     free_port,
     grab_y_arrow,
@@ -118,8 +116,7 @@ def run_ui_bench(
         with sync_playwright() as pw, tempfile.TemporaryDirectory() as profile:
             # A small viewport: SwiftShader renders on the CPU, and the page only handles pointer
             # events between frames, so pixels cost drag events.
-            flags = [*CHROMIUM_FLAGS, DEBUGGING_PORT_FLAG]
-            context = launch(pw, Path(profile), width=1000, height=560, flags=flags)
+            context = launch(pw, Path(profile), width=1000, height=560, devtools=True)
             page = open_page(context, app)
             if visuals == "auto":  # the page reports its renderer; the server picks by it
                 wait_until(lambda: app.renderer, 90.0, "the page to report its WebGL renderer")

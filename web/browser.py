@@ -52,15 +52,16 @@ def launch(
     profile_dir: Path,
     width: int = 1280,
     height: int = 800,
-    flags: list[str] | None = None,
+    devtools: bool = False,
 ) -> Any:
-    """A persistent Chromium context on a fresh profile (`flags`: instead of CHROMIUM_FLAGS)."""
+    """A persistent Chromium context on a fresh profile (`devtools`: also a DevTools port, for
+    a `CdpMouse` on the same profile)."""
     if not Path(CHROMIUM).exists():
         raise FileNotFoundError("Debian's chromium is not installed: apt-get install chromium")
     return playwright.chromium.launch_persistent_context(
         str(profile_dir),
         executable_path=CHROMIUM,
-        args=CHROMIUM_FLAGS if flags is None else flags,
+        args=[*CHROMIUM_FLAGS, DEBUGGING_PORT_FLAG] if devtools else CHROMIUM_FLAGS,
         headless=True,
         viewport={"width": width, "height": height},
     )
@@ -73,7 +74,7 @@ class CdpMouse:
     Playwright's `mouse.move` waits until the page's renderer has handled the event, which on a
     page that renders a few frames a second is a frame or more: a drag paced by it measured
     its own round trips (16 moves of 600 in 10 s reached a 4 frames/s page), not the page.
-    The browser was launched with `DEBUGGING_PORT_FLAG`, on the profile in `profile_dir`.
+    The browser was launched with `launch(..., devtools=True)` on the profile in `profile_dir`.
     """
 
     def __init__(self, profile_dir: Path, timeout_s: float = 30.0) -> None:

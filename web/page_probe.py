@@ -40,8 +40,6 @@ import numpy as np
 import viser
 
 from web.browser import (
-    CHROMIUM_FLAGS,
-    DEBUGGING_PORT_FLAG,
     CdpMouse,
     free_port,
     grab_y_arrow,
@@ -294,8 +292,7 @@ def probe(
                 _static_scene(server, cloud_path, drop, cloud_every, cloud_shape)
         with sync_playwright() as pw, tempfile.TemporaryDirectory() as tmp:
             profile = Path(tmp)
-            flags = [*CHROMIUM_FLAGS, DEBUGGING_PORT_FLAG] if drag == "cdp" else None
-            context = launch(pw, profile, width=WIDTH_PX, height=HEIGHT_PX, flags=flags)
+            context = launch(pw, profile, width=WIDTH_PX, height=HEIGHT_PX, devtools=drag == "cdp")
             page = context.pages[0] if context.pages else context.new_page()
             page.add_init_script(COUNTERS_JS)
             query = f"?fixedDpr={dpr:g}"
