@@ -631,12 +631,13 @@ class Session:
         A run of seed 000 draws each slab's modulus (`scene.slab_modulus_factors`): the drawn
         value is the simulation's truth, which CFE's Hertz model and the MPC's must not be
         handed (the EKF estimates the stiffness; the models know only the predefined material).
-        A material with no catalogue entry (a ramp's blend of two) is read as it is.
+        A ramp's blend of two materials carries its target's name, so the models read the
+        target's entry; a name with no entry in the material set is read as it is.
 
         Raises:
             KeyError: no object is named `body`.
         """
-        truth = self.world.materials()[body]
+        truth = self.world.objects[body].material  # once a period: no dict of every object
         try:
             return get_material(truth.name, self.config.scene.material_set)
         except UnknownMaterialError:
