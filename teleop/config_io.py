@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import tomllib
 import types
 import typing
+from collections.abc import Sequence
 from typing import Any
 
 from teleop.config import Config
@@ -97,3 +99,25 @@ def apply_overrides(config: Config, overrides: dict[str, Any], where: str = "set
             raise ValueError(f"{where}: unknown setting {dotted!r}")
         node[parts[-1]] = value
     return config_from_dict(data, Config, where)
+
+
+def parse_settings(pairs: Sequence[str], where: str = "--set") -> dict[str, Any]:
+    """Command-line settings, each "dotted.key=VALUE" with VALUE a TOML value (0, 2e-4, true,
+    "text", [1, 2]; a bare word is taken as text), as `apply_overrides` takes them.
+
+    Raises:
+        ValueError: a pair without "=" or with an empty key, naming it.
+    """
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ValueError(
+                f"{where}: expected KEY=VALUE (e.g. teleop.runtime.spin_s=0), got {pair!r}"
+            )
+        try:
+            out[key] = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[key] = text.strip()  # a bare word: text
+    return out

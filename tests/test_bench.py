@@ -200,3 +200,40 @@ def test_rate_is_refused_outside_the_loop_bench() -> None:
     )
     assert proc.returncode == 2
     assert "--rate applies to the loop bench only" in json.loads(proc.stdout)["error"]
+
+
+def test_settings_parse_as_toml_values_and_reach_the_config() -> None:
+    from teleop.config_io import apply_overrides, parse_settings
+
+    settings = parse_settings(
+        ["teleop.runtime.spin_s=0", "haptics.passivity = false", "web.visuals=light"]
+    )
+    assert settings == {
+        "teleop.runtime.spin_s": 0,
+        "haptics.passivity": False,
+        "web.visuals": "light",  # a bare word is text
+    }
+    config = apply_overrides(Config(), settings)
+    assert config.teleop.runtime.spin_s == 0.0 and config.haptics.passivity is False
+    with pytest.raises(ValueError, match="expected KEY=VALUE"):
+        parse_settings(["teleop.runtime.spin_s"])
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--set", "teleop.runtime.nope=1"], "unknown setting 'teleop.runtime.nope'"),
+        (["--set", "=1"], "expected KEY=VALUE"),
+        (["--filters", "--set", "teleop.runtime.spin_s=0"], "--set applies to the loop bench"),
+    ],
+)
+def test_bad_settings_are_refused_before_any_run(argv: list[str], message: str) -> None:
+    proc = subprocess.run(
+        [str(TELEHAPTICS), "bench", *argv, "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert proc.returncode == 2
+    assert message in json.loads(proc.stdout)["error"]

@@ -64,6 +64,7 @@ def run_ui_bench(
     stream_delay: str = "adaptive",
     graphics_hz: float = GRAPHICS_HZ,
     foxglove: bool = False,
+    settings: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Drags the target with real mouse events at 60 Hz for `seconds` and measures.
 
@@ -80,6 +81,7 @@ def run_ui_bench(
         graphics_hz: the page's graphics loop rate (`TeleopApp`).
         foxglove: also publish the session live to Foxglove (a loopback port of its own), to
             measure that the engine's rate does not change with it on.
+        settings: dotted-key settings applied to the session's config last (`bench --set`).
 
     Returns:
         {"engine": {"rate_hz", "period_error_us": {"p50", "p99", "max"}, "late_share",
@@ -106,6 +108,7 @@ def run_ui_bench(
     config = apply_overrides(
         config, {"teleop.master.stream_delay": stream_delay}, "bench --ui --stream-delay"
     )
+    config = apply_overrides(config, dict(settings or {}), "bench --ui --set")
     controller = config.teleop.controller
     mpc = controller.mode == "hybrid_force" and controller.hybrid.force_law == "mpc"
     window = max(2000, round(seconds * 1000))

@@ -140,6 +140,15 @@ def _parser() -> argparse.ArgumentParser:
         "> 0 and <= 10000)",
     )
     bench.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a setting for the benched session, as in a settings file: a dotted key and a "
+        "TOML value (e.g. --set teleop.runtime.spin_s=0); repeatable; the loop bench and --ui "
+        'only; the result lists them under "set"',
+    )
+    bench.add_argument(
         "--fifo",
         action="store_true",
         help="run the paced loop at SCHED_FIFO priority (needs root or CAP_SYS_NICE; falls "
@@ -723,6 +732,13 @@ def _bench(args: argparse.Namespace) -> tuple[Result, Table]:
         )
     if (args.scan or args.filters) and args.session != "default":
         raise ValueError("bench: --session applies to the loop bench and --ui only")
+    if (args.scan or args.filters) and args.set:
+        raise ValueError("bench: --set applies to the loop bench and --ui only")
+    from teleop.config import Config
+    from teleop.config_io import apply_overrides, parse_settings
+
+    settings = parse_settings(args.set, "bench --set")
+    base = apply_overrides(Config(), settings, "bench --set")  # a bad key fails before any run
     if args.foxglove and not args.ui:
         raise ValueError("bench: --foxglove applies to --ui only")
     if args.ui:
@@ -736,7 +752,9 @@ def _bench(args: argparse.Namespace) -> tuple[Result, Table]:
             visuals=args.visuals,
             stream_delay=args.stream_delay,
             foxglove=args.foxglove,
+            settings=settings,
         )
+        result["set"] = settings
         return result, ui_table
     if args.scan:
         from teleop.bench.scan import run_scan_bench, scan_table
@@ -757,9 +775,11 @@ def _bench(args: argparse.Namespace) -> tuple[Result, Table]:
             args.seconds,
             args.fifo,
             progress,
+            config=base,
             session=args.session,
             rate_hz=args.rate,
         )
+    result["set"] = settings
     return result, bench_table
 
 
