@@ -27,7 +27,7 @@ def test_bench_json_prints_exactly_one_object_with_the_documented_keys(robot: st
     proc = _run("bench", "--robot", robot, "--steps", "300", "--seconds", "0.3", "--json")
     assert proc.returncode == 0, proc.stderr
     result = json.loads(proc.stdout)  # raises if stdout holds anything but one JSON document
-    assert result["robot"] == robot
+    assert result["robot"] == robot and result["set"] == {}
     free = result["free_run"]
     assert free["steps"] == 300 and free["steps_per_s"] > 0
     assert free["contact_share"] == 1.0, "the timed steps must press on the block"
@@ -171,3 +171,9 @@ def test_palpation_ramp_flag_reaches_run_palpation(monkeypatch: pytest.MonkeyPat
         args = cli._parser().parse_args(["experiment", "seed000-palpation", *argv])
         cli._run_palpation(args, Path("unused"), lambda *a: None)
     assert seen == [0.0, 0.15, seed000.PALPATION_RAMP_S]
+
+
+def test_serve_refuses_an_unknown_setting_before_starting_anything() -> None:
+    proc = _run("serve", "--set", "teleop.runtime.nope=1", "--port", "1")
+    assert proc.returncode == 2
+    assert "serve --set: unknown setting 'teleop.runtime.nope'" in proc.stderr

@@ -139,15 +139,7 @@ def _parser() -> argparse.ArgumentParser:
         help="loop rate: the physics step and the paced period are 1/HZ (default 1000; "
         "> 0 and <= 10000)",
     )
-    bench.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="a setting for the benched session, as in a settings file: a dotted key and a "
-        "TOML value (e.g. --set teleop.runtime.spin_s=0); repeatable; the loop bench and --ui "
-        'only; the result lists them under "set"',
-    )
+    _add_set(bench, 'the benched session (loop bench and --ui; the result lists them as "set")')
     bench.add_argument(
         "--fifo",
         action="store_true",
@@ -399,6 +391,7 @@ def _parser() -> argparse.ArgumentParser:
         "surface_model.cbm that `telehaptics experiment seed002` writes)",
     )
     _add_visuals(serve)
+    _add_set(serve, "the session (after --script's)")
     _add_foxglove(serve)
 
     run = sub.add_parser(
@@ -720,6 +713,18 @@ def _add_visuals(parser: argparse.ArgumentParser, where: str = "") -> None:
     )
 
 
+def _add_set(parser: argparse.ArgumentParser, what: str) -> None:
+    """`--set KEY=VALUE`, repeatable: any setting, as a settings file takes it."""
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help=f"a setting for {what}: a dotted key and a TOML value, as in a settings file "
+        "(e.g. --set teleop.runtime.spin_s=0); repeatable",
+    )
+
+
 # -- the other headless commands ---------------------------------------------------------------
 
 
@@ -867,6 +872,9 @@ def _serve(args: argparse.Namespace) -> int:
         config = replace(config, teleop=replace(config.teleop, master=MasterConfig(kind="device")))
     if args.surface_model:
         config = _with_recognition(config, args.surface_model)
+    from teleop.config_io import apply_overrides, parse_settings
+
+    config = apply_overrides(config, parse_settings(args.set, "serve --set"), "serve --set")
     from web.app import TeleopApp
 
     app = TeleopApp(config, foxglove_port=args.foxglove)
