@@ -164,3 +164,44 @@ def test_arrows_without_length_are_hidden_and_come_back() -> None:
     finally:
         with contextlib.redirect_stdout(sys.stderr):
             server.stop()
+
+
+def test_the_light_cloud_is_every_kth_point_each_sqrt_k_wider_by_hand() -> None:
+    from web.drawing import CLOUD_POINT_SIZE_M, LIGHT_CLOUD_POINTS, cloud_for_visuals
+
+    points = np.arange(15_000 * 3, dtype=float).reshape(-1, 3)
+    colours = np.zeros((15_000, 3), dtype=np.uint8)
+    # 15,000 points over 2,000: k = ceil(7.5) = 8, so 1,875 points, each sqrt(8) = 2.83x wide.
+    light, _, size = cloud_for_visuals(points, colours, "light")
+    assert LIGHT_CLOUD_POINTS == 2000 and light.shape == (1875, 3)
+    np.testing.assert_array_equal(light[1], points[8])
+    assert size == pytest.approx(CLOUD_POINT_SIZE_M * 2.8284271247)
+    full, _, size = cloud_for_visuals(points, colours, "full")
+    assert full is points and size == CLOUD_POINT_SIZE_M
+    few, _, _ = cloud_for_visuals(points[:1500], colours[:1500], "light")
+    assert few.shape == (1500, 3)  # already under the cap: all of it
+
+
+def test_a_visual_mode_switch_asks_for_the_cloud_again() -> None:
+    """The cloud's density follows the mode, so a switch marks it unshown (the app's next pass
+    pushes it at the new density); no switch, no push."""
+    import contextlib
+    import sys
+
+    import viser
+
+    from teleop.config import Config
+    from web.browser import free_port
+    from web.drawing import SceneView
+
+    with contextlib.redirect_stdout(sys.stderr):
+        server = viser.ViserServer(host="127.0.0.1", port=free_port())
+    try:
+        view = SceneView(server, Config(), lambda event: None, "light")
+        q = np.array(view.robot.home_q_rad, dtype=float)
+        view.cloud_version = 3  # the page shows scan 3
+        assert not view.set_visuals("light", q) and view.cloud_version == 3
+        assert view.set_visuals("full", q) and view.cloud_version == 0
+    finally:
+        with contextlib.redirect_stdout(sys.stderr):
+            server.stop()

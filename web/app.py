@@ -354,7 +354,6 @@ class TeleopApp:
             q = self.view.robot.home_q_rad
         if self.view.set_visuals(mode, q):
             self.notice = f"visuals: {mode} (renderer {self.renderer or 'not reported'})"
-            self.view.cloud_version = 0  # the cloud again, at the new mode's density
         self.panels.visuals_md.content = (
             f"drawn: {mode} (renderer: {self.renderer or 'not reported yet'})"
         )

@@ -298,6 +298,7 @@ class SceneView:
             return False
         self._draw_robot(q_rad, visuals)
         self.robot_switches += 1
+        self.cloud_version = 0  # the cloud is pushed again, at the new mode's density
         self.visuals = visuals  # last: a reader that sees the mode sees the meshes drawn
         return True
 
