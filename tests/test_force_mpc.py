@@ -104,7 +104,14 @@ def test_seed000_continuous_small_has_the_documented_keys(tmp_path) -> None:
         "plots",
         "paper_table3",
         "mpc_solve_us",
+        "traverse_peak_n",
+        "traverse_impact_reduction_per_force",
     }
+    cell = result["per_force"]["10"]["mpc"]
+    assert {"max_fluctuation_z_n", "sd_z_n", "traverse_peak_n"} <= set(cell)
+    # On flat slabs the press is vertical: F_z is |F_n| but for the side of a slab at an edge.
+    assert cell["max_fluctuation_z_n"] <= cell["max_fluctuation_n"] + 1e-9
+    assert cell["sd_z_n"] == pytest.approx(cell["sd_n"], abs=0.05)
     rows = {(r["method"], r["material"]) for r in result["table3"]}
     assert ("mpc", "silica_gel") in rows and ("gape", "foam") in rows
     mpc_rows = [
@@ -114,6 +121,27 @@ def test_seed000_continuous_small_has_the_documented_keys(tmp_path) -> None:
     assert (tmp_path / "seed000-continuous.png").stat().st_size > 10_000
     with pytest.raises(ValueError, match="method 'pid'"):
         run_continuous("panda", ("pid",))
+
+
+def test_the_crossing_metrics_read_the_force_they_are_given() -> None:
+    # By hand: two slabs, the edge at y = 0; at y = 5 mm the next slab's side pushes the tool
+    # sideways, |F_n| = 13 N of which 12 N along z (a 5-12-13 triangle); F_des = 10 N.
+    from teleop.experiments.seed000 import _crossing_fluctuation, _segments
+
+    y = np.array([-0.05, -0.03, 0.005, 0.03, 0.05])
+    run = {
+        "t_s": np.arange(5.0) + 1.0,
+        "settle_s": 1.0,
+        "y_m": y,
+        "force_n": np.array([10.0, 10.0, 13.0, 9.0, 11.0]),
+        "force_z_n": np.array([10.0, 10.0, 12.0, 9.0, 11.0]),
+        "slabs": [("a", -0.05, 0.05, "wood"), ("b", 0.05, 0.05, "foam")],
+    }
+    assert _crossing_fluctuation(run, 10.0) == pytest.approx(3.0)
+    assert _crossing_fluctuation(run, 10.0, key="force_z_n") == pytest.approx(2.0)
+    # The middles (1.25 cm from each edge) leave the edge's sample out: foam is 9 and 11 N.
+    segments = _segments(run, key="force_z_n")
+    assert segments["foam"].tolist() == [9.0, 11.0] and segments["wood"].tolist() == [10.0] * 2
 
 
 def test_the_mpc_keeps_the_joint_torques_within_their_limits() -> None:

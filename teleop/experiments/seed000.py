@@ -746,6 +746,9 @@ def run_crossing(
     path = WaypointPath(times, points / CROSS_SCALE, blend="linear")  # in the master frame
     steps = round(times[-1] / config.scene.dt_s)
     t, y, f, body = np.zeros(steps), np.zeros(steps), np.zeros(steps), []
+    # 000 reports the force "along the z-axis" from the robot's F/T sensor (sec 4.2.2, eq 17):
+    # the contact force's world z, kept beside |F_n|, which also counts a slab side's push.
+    f_z = np.zeros(steps)
     stiffness = np.full(steps, np.nan)
     with Session(config, source=path, robot=robot) as session:
         estimator = session.contact_estimator
@@ -758,6 +761,7 @@ def run_crossing(
             snap = session.step(session.dt_s)
             t[i], y[i] = snap.t_s, snap.tool_world_m[1]
             f[i] = snap.contact.normal_force_n
+            f_z[i] = snap.contact.force_world_n[2]
             body.append(snap.contact.body)
             if estimator is not None and estimator.state is not None:
                 stiffness[i] = estimator.state.stiffness_n_per_m
@@ -771,6 +775,7 @@ def run_crossing(
         "t_s": t,
         "y_m": y,
         "force_n": f,
+        "force_z_n": f_z,
         "body": body,
         "stiffness": stiffness,
         "settle_s": settle,
@@ -780,25 +785,30 @@ def run_crossing(
     }
 
 
-def _segments(run: dict[str, Any], margin_m: float = 0.0125) -> dict[str, npt.NDArray[np.float64]]:
-    """Per material, the forces while the tool is over the slab's middle (away from edges)."""
+def _segments(
+    run: dict[str, Any], margin_m: float = 0.0125, key: str = "force_n"
+) -> dict[str, npt.NDArray[np.float64]]:
+    """Per material, the forces (`key`: "force_n" |F_n| or "force_z_n" F_z) while the tool is
+    over the slab's middle (away from edges)."""
     out = {}
     moving = run["t_s"] >= run["settle_s"]
     for _, cy, hy, material in run["slabs"]:
         inside = moving & (np.abs(run["y_m"] - cy) <= hy - margin_m)
-        out[material] = run["force_n"][inside]
+        out[material] = run[key][inside]
     return out
 
 
-def _crossing_fluctuation(run: dict[str, Any], force_n: float, window_m: float = 0.01) -> float:
-    """The largest |F - F_des| within +-1 cm of the boundaries between slabs."""
+def _crossing_fluctuation(
+    run: dict[str, Any], force_n: float, window_m: float = 0.01, key: str = "force_n"
+) -> float:
+    """The largest |F - F_des| (`key` as `_segments`) within +-1 cm of the boundaries."""
     moving = run["t_s"] >= run["settle_s"]
     edges = sorted({cy + hy for _, cy, hy, _ in run["slabs"]})[:-1]
     worst = 0.0
     for edge in edges:
         near = moving & (np.abs(run["y_m"] - edge) <= window_m)
         if near.any():
-            worst = max(worst, float(np.abs(run["force_n"][near] - force_n).max()))
+            worst = max(worst, float(np.abs(run[key][near] - force_n).max()))
     return worst
 
 
@@ -920,11 +930,14 @@ def run_continuous(
         {"table3": [{"method", "material", "f_des_n", "median_n", "sd_n", "mean_error_n",
         "lost_contact_share"}], "paper_table3", "max_fluctuation_n": {METHOD: N},
         "max_impact_n": {METHOD: N} (the run's peak force, the approach's impact included),
-        "approach_peak_n": {METHOD: N}, "avg_force_error_n": {METHOD: N} (lost contact counted
+        "approach_peak_n": {METHOD: N}, "traverse_peak_n": {METHOD: N} (the peak while crossing,
+        000's cross-material impacts), "avg_force_error_n": {METHOD: N} (lost contact counted
         as |F_des|), "per_force": {F_DES: {METHOD: {"mean_error_n", "max_fluctuation_n", "sd_n"
-        (the worst material's), "lost_contact_share"}}}, "max_impact_reduction",
-        "avg_force_error_reduction" (against the better baseline at each force, averaged),
-        "force_error_reduction_per_force", "mpc_solve_us": {"p50", "p99"}, "sweep": {"backend",
+        (the worst material's), "lost_contact_share", "max_fluctuation_z_n", "sd_z_n" (the same
+        on the contact force's z, the force 000 records), "traverse_peak_n"}}},
+        "max_impact_reduction", "avg_force_error_reduction" (against the better baseline at each
+        force, averaged), "force_error_reduction_per_force",
+        "traverse_impact_reduction_per_force", "mpc_solve_us": {"p50", "p99"}, "sweep": {"backend",
         "workers", "crossings", "startup_s", "compute_s", "runs_per_s"}, "plots": [PATHS]};
         reductions are fractions of the better baseline's.
     """
@@ -949,6 +962,7 @@ def run_continuous(
     fluct: dict[str, float] = {}
     impact: dict[str, float] = {}
     approach: dict[str, float] = {}
+    traverse: dict[str, float] = {}
     error: dict[str, list[float]] = {}
     per_force: dict[str, dict[str, dict[str, float]]] = {}
     solve: list[float] = []
@@ -956,13 +970,17 @@ def run_continuous(
     for method in methods:
         for f_des in forces_n:
             per_material: dict[str, list[npt.NDArray[np.float64]]] = {}
-            cell_fluct, cell_err, cell_lost = 0.0, [], []
+            per_material_z: dict[str, list[npt.NDArray[np.float64]]] = {}
+            cell_fluct, cell_fluct_z, cell_peak, cell_err, cell_lost = 0.0, 0.0, 0.0, [], []
             for r in range(runs):
                 run = next(next_crossing)  # crossing_points' order: this method, force and run
                 for material, forces in _segments(run).items():
                     per_material.setdefault(material, []).append(forces)
+                for material, forces in _segments(run, key="force_z_n").items():
+                    per_material_z.setdefault(material, []).append(forces)
                 run_fluct = _crossing_fluctuation(run, f_des)
                 cell_fluct = max(cell_fluct, run_fluct)
+                cell_fluct_z = max(cell_fluct_z, _crossing_fluctuation(run, f_des, key="force_z_n"))
                 fluct[method] = max(fluct.get(method, 0.0), run_fluct)
                 moving = run["t_s"] >= run["settle_s"]
                 # The peak over the whole run, the approach's impact included (every law acts
@@ -971,6 +989,11 @@ def run_continuous(
                 approach[method] = max(
                     approach.get(method, 0.0), float(run["force_n"][~moving].max())
                 )
+                # 000's impacts are the crossing's ("large impact forces ... during
+                # cross-material operations"): the traverse's peak, where the laws differ.
+                run_peak = float(run["force_n"][moving].max())
+                cell_peak = max(cell_peak, run_peak)
+                traverse[method] = max(traverse.get(method, 0.0), run_peak)
                 # Lost contact counts: a sample at F = 0 is |F_des| off.
                 err = np.abs(run["force_n"][moving] - f_des)
                 error.setdefault(method, []).append(float(err.mean()))
@@ -996,6 +1019,8 @@ def run_continuous(
                         "lost_contact_share": float(np.mean(forces <= 0.0)),
                     }
                 )
+            z_forces = [np.concatenate(c) for c in per_material_z.values()]
+            sds_z = [float(np.std(z)) for z in z_forces if z.size]
             per_force.setdefault(f"{f_des:g}", {})[method] = {
                 "mean_error_n": float(np.mean(cell_err)),
                 "max_fluctuation_n": cell_fluct,
@@ -1003,6 +1028,10 @@ def run_continuous(
                 # 0.5 N on every material).
                 "sd_n": max(sds) if sds else float("nan"),
                 "lost_contact_share": float(np.mean(cell_lost)),
+                # The same two on F_z, the force 000 records ("along the z-axis").
+                "max_fluctuation_z_n": cell_fluct_z,
+                "sd_z_n": max(sds_z) if sds_z else float("nan"),
+                "traverse_peak_n": cell_peak,
             }
     avg_error = {m: float(np.mean(v)) for m, v in error.items()}
     baselines = [m for m in methods if m != "mpc"]
@@ -1023,6 +1052,7 @@ def run_continuous(
         "max_fluctuation_n": fluct,
         "max_impact_n": impact,
         "approach_peak_n": approach,
+        "traverse_peak_n": traverse,
         "avg_force_error_n": avg_error,
         "per_force": per_force,
         "paper": {
@@ -1051,6 +1081,12 @@ def run_continuous(
         }
         result["avg_force_error_reduction"] = float(np.mean(list(reductions.values())))
         result["force_error_reduction_per_force"] = reductions
+        best_peak = {
+            f: min(c[m]["traverse_peak_n"] for m in baselines) for f, c in per_force.items()
+        }
+        result["traverse_impact_reduction_per_force"] = {
+            f: 1.0 - cell["mpc"]["traverse_peak_n"] / best_peak[f] for f, cell in per_force.items()
+        }
     if solve:
         p50, p99 = np.percentile(solve, (50.0, 99.0))
         result["mpc_solve_us"] = {"p50": float(p50), "p99": float(p99), "solves": len(solve)}
@@ -1082,7 +1118,10 @@ def format_continuous_table(r: dict[str, Any]) -> str:
             f"  {row['method']:<5} {row['f_des_n']:4.0f} N {row['material']:<11}"
             f"{row['median_n']:7.2f} +- {row['sd_n']:5.2f}{theirs}"
         )
-    for key in ("max_fluctuation_n", "max_impact_n", "approach_peak_n", "avg_force_error_n"):
+    keys = ("max_fluctuation_n", "max_impact_n", "approach_peak_n", "traverse_peak_n")
+    for key in (*keys, "avg_force_error_n"):
+        if key not in r:  # a result written before the key existed
+            continue
         lines.append(f"  {key}: " + ", ".join(f"{m} {v:.2f}" for m, v in r[key].items()))
     for f_des, cell in r.get("per_force", {}).items():
         for method, v in cell.items():
@@ -1091,6 +1130,12 @@ def format_continuous_table(r: dict[str, Any]) -> str:
                 f"{v['max_fluctuation_n']:.2f} N, worst SD {v['sd_n']:.2f} N, lost contact "
                 f"{100 * v['lost_contact_share']:.1f} %"
             )
+            if "sd_z_n" in v:
+                lines.append(
+                    f"{'':14}along z: max fluctuation "
+                    f"{v['max_fluctuation_z_n']:.2f} N, worst SD {v['sd_z_n']:.2f} N; "
+                    f"traverse peak {v['traverse_peak_n']:.2f} N"
+                )
     if "max_impact_reduction" in r:
         lines.append(
             f"  MPC against the better baseline: peak force {100 * r['max_impact_reduction']:.0f}"
