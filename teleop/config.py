@@ -39,6 +39,12 @@ class HybridForceConfig:
             (impacts and slip make eq 37 jump; x_d = x_r + e s_n would jump by |e| with it).
         max_amendment_speed_m_s: ours: |de/dt| is limited (the approach to the surface: without
             it e reaches -F_d/K = -5 cm within 0.1 s and the tool hits the surface at 0.3 m/s).
+        soft_force_rate_n_s: ours (0 = off): on a material softer than this allows, the speed
+            bound rises to the speed at which the named material's Hertz tangent at F_d gives this
+            force rate, up to `max_soft_amendment_speed_m_s` (a bound on speed alone holds a tool
+            sinking into a sponge back as hard as one on wood). The force laws' (cfe, gape, mpc)
+            only, and the MPC's in this loop, not the engine's asynchronous one.
+        max_soft_amendment_speed_m_s: ours: the raised bound's ceiling.
         joint_bandwidth_hz, joint_damping_ratio: ours: the inner joint position loop.
         joint_min_inertia_kg_m2: ours: the loop's gains use M + this on the diagonal, so the
             light wrist is not left soft (with M alone the contact's torque about the wrist tilted
@@ -73,6 +79,8 @@ class HybridForceConfig:
     min_normal_force_n: float = 5.0
     normal_smoothing: float = 0.05
     max_amendment_speed_m_s: float = 0.02
+    soft_force_rate_n_s: float = 0.0
+    max_soft_amendment_speed_m_s: float = 0.1
     joint_bandwidth_hz: float = 15.0
     joint_damping_ratio: float = 1.0
     joint_min_inertia_kg_m2: float = 0.0

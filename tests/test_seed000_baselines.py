@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from scipy.optimize import brentq
 
 from scene.contact_laws import hertz_gain
+from scene.robots import RobotModel
 from teleop.control.force_laws import (
     LawInput,
     LawState,
+    amendment_speed_bound_m_s,
     cfe_step,
     effective_stiffness,
     gape_step,
@@ -85,6 +88,51 @@ def test_the_baselines_respect_the_speed_bound() -> None:
     assert e == pytest.approx(0.02 * _T)
     _, e = gape_step(LawState(0.0), _inp(50.0, math.nan, 3000.0), 10.0, _T, _T, 0.02)
     assert e == pytest.approx(-0.02 * _T)
+
+
+def test_the_speed_bound_rises_only_where_the_material_is_soft() -> None:
+    # 000 eq 11's tangent dF/dd = 1.5 K^(2/3) F^(1/3). The sponge by hand: E* = 30 kPa /
+    # (1 - 0.34^2) = 33.92 kPa, R = 25 mm: K = 4/3 * 33921 * 0.1581 = 7151 N/m^1.5; at 15 N
+    # k_t = 1.5 * 371.1 * 2.466 = 1373 N/m, and 344 N/s / 1373 N/m = 0.2506 m/s.
+    sponge = hertz_gain(33921.3, 0.025)
+    assert sponge == pytest.approx(7151.2, rel=1e-4)
+    assert amendment_speed_bound_m_s(0.02, sponge, 15.0, 344.0, 1.0) == pytest.approx(
+        0.2506, rel=1e-3
+    )
+    assert amendment_speed_bound_m_s(0.02, sponge, 15.0, 344.0, 0.1) == 0.1  # the ceiling
+    # Silica gel (E* 2.599 MPa): k_t 24.8 kN/m at 15 N gives 0.014 m/s, under the base bound.
+    gel = hertz_gain(2.5988e6, 0.025)
+    assert amendment_speed_bound_m_s(0.02, gel, 15.0, 344.0, 0.1) == 0.02
+    for gain in (math.inf, math.nan):  # rigid, or nothing named yet
+        assert amendment_speed_bound_m_s(0.02, gain, 15.0, 344.0, 0.1) == 0.02
+    assert amendment_speed_bound_m_s(0.02, sponge, 15.0, 0.0, 0.1) == 0.02  # off
+
+
+def test_the_soft_bound_lets_the_tool_follow_the_foams_corner_into_the_sponge(
+    panda: RobotModel,
+) -> None:
+    # The ablation: CFE at 15 N from the foam into the sponge (the edge at y = 7.5 cm). Rolling
+    # off the foam's corner the tool has to sink ~20 mm; held to 0.02 m/s it cannot keep up with
+    # the corner falling away and the force sags for ~2 cm of the sponge.
+    from teleop.experiments.seed000 import run_crossing
+
+    errors = {}
+    for rate in (0.0, 344.0):
+        run = run_crossing(
+            panda,
+            "panda",
+            "cfe",
+            15.0,
+            start_y_m=0.05,
+            end_y_m=0.10,
+            vary_slabs=False,
+            soft_force_rate_n_s=rate,
+        )
+        past = (run["t_s"] >= run["settle_s"]) & (run["y_m"] >= 0.085)
+        errors[rate] = float(np.mean(np.abs(run["force_n"][past] - 15.0)))
+    # Measured: mean |F - 15 N| past 8.5 cm 3.80 N without, 2.27 N with (GaPE 3.10 / 2.04, the
+    # MPC 4.25 / 2.78): the corner still carries the tool there, so neither is near 15 N.
+    assert errors[344.0] < 0.75 * errors[0.0], errors
 
 
 def test_force_oscillation_reads_a_known_limit_cycle() -> None:

@@ -221,9 +221,11 @@ class MpcSolver:
         period_s: float,
         joints: JointLimits | None = None,
         plant: InnerLoopState | None = None,
+        speed_bound_m_s: float | None = None,
     ) -> float:
         """The first depth of the optimal plan (falls back to e0 when OSQP fails); `plant` is
-        what the "second_order" model starts from (without it, the lag model is used)."""
+        what the "second_order" model starts from (without it, the lag model is used);
+        `speed_bound_m_s` replaces the config's `max_speed_m_s` for this solve."""
         c = self.config
         n = c.horizon
         if c.material_memory_periods > 0 and plant is not None:
@@ -256,7 +258,7 @@ class MpcSolver:
         qf, qw, qp = c.force_weight, c.speed_weight / period_s**2, c.position_weight
         P = 2.0 * (qf * G.T @ G + qw * D.T @ D + qp * np.eye(n))
         q = 2.0 * (qf * G.T @ (g - desired_n) - qw * D.T @ d0 - qp * e_target * np.ones(n))
-        step = c.max_speed_m_s * period_s
+        step = (c.max_speed_m_s if speed_bound_m_s is None else speed_bound_m_s) * period_s
         rows = [G, D, np.eye(n)]
         lower = [np.full(n, -np.inf), -step + d0, np.full(n, e_zero - 0.002)]
         upper = [c.max_force_n - g, step + d0, np.full(n, np.inf)]
@@ -465,6 +467,30 @@ def _sensor_readings(
     standard normal (the torques' first) scaled by their SDs."""
     n = q.shape[0]
     return J[:3].T @ force_world_n + tau_std_nm * noise[:n], q + q_std_rad * noise[n:]
+
+
+def amendment_speed_bound_m_s(
+    base_m_s: float, gain: float, desired_n: float, force_rate_n_s: float, cap_m_s: float
+) -> float:
+    """The force laws' speed bound on the demand along the normal.
+
+    Args:
+        base_m_s: the bound on any material (and before contact).
+        gain: K of 000 eq 11 (F = K d^1.5) for the material the sensor names (nan: none; inf:
+            rigid).
+        desired_n: F_d.
+        force_rate_n_s: the force rate the bound may reach (0: `base_m_s` always).
+        cap_m_s: the highest bound.
+
+    Returns:
+        max(base, min(cap, rate / k_t)), k_t = 1.5 K^(2/3) F_d^(1/3) the tangent dF/dd at F_d:
+        higher than `base_m_s` only where the material is soft enough that the faster sink
+        still raises the force no faster than `force_rate_n_s`.
+    """
+    if force_rate_n_s <= 0.0 or not (math.isfinite(gain) and gain > 0.0) or desired_n <= 0.0:
+        return base_m_s
+    tangent = 1.5 * gain ** (2.0 / 3.0) * desired_n ** (1.0 / 3.0)
+    return max(base_m_s, min(cap_m_s, force_rate_n_s / tangent))
 
 
 def effective_stiffness(k_contact: float, k_loop: float) -> float:

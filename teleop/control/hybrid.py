@@ -39,6 +39,7 @@ from teleop.control.force_laws import (
     LawInput,
     LawState,
     MpcSolver,
+    amendment_speed_bound_m_s,
     cfe_step,
     effective_stiffness,
     gape_step,
@@ -95,6 +96,8 @@ def check_hybrid(config: HybridForceConfig, dt_s: float) -> None:
         "integral_limit_n",
         "max_amendment_m",
         "ik_damping",
+        "soft_force_rate_n_s",
+        "max_soft_amendment_speed_m_s",
     ):
         if not getattr(config, name) >= 0:
             raise ValueError(f"hybrid force: {name} must be >= 0, got {getattr(config, name)}")
@@ -356,6 +359,13 @@ def _amendment(
     step = config.max_amendment_speed_m_s * config.period_s
     if not math.isfinite(inp.stiffness_n_per_m):
         return state.impedance, -(depth + step)  # no contact yet: approach at the bounded speed
+    speed = amendment_speed_bound_m_s(
+        config.max_amendment_speed_m_s,
+        inp.hertz_gain,
+        config.desired_force_n,
+        config.soft_force_rate_n_s,
+        config.max_soft_amendment_speed_m_s,
+    )
     if law == "cfe":
         _, new_depth = cfe_step(
             LawState(depth),
@@ -363,7 +373,7 @@ def _amendment(
             config.desired_force_n,
             config.period_s,
             config.cfe_time_constant_s,
-            config.max_amendment_speed_m_s,
+            speed,
         )
     elif law == "gape":
         _, new_depth = gape_step(
@@ -372,7 +382,7 @@ def _amendment(
             config.desired_force_n,
             config.period_s,
             config.gape_time_constant_s,
-            config.max_amendment_speed_m_s,
+            speed,
         )
     else:
         assert mpc is not None
@@ -389,7 +399,7 @@ def _amendment(
                 inp.hertz_gain,
                 inp.force_rate_n_s,
             )
-            new_depth = mpc.solve(*args, plant)
+            new_depth = mpc.solve(*args, plant, speed_bound_m_s=speed)
         else:
             new_depth = mpc.solve(*args)
     new_depth = min(max(new_depth, -config.max_amendment_m), config.max_amendment_m)

@@ -662,6 +662,14 @@ TUNED_MPC: dict[str, Any] = {
 }
 
 
+# The laws' speed bound on the demand rises on soft materials (every law alike): to the speed at
+# which the named material's Hertz tangent at F_d gives this force rate, the rate the 0.02 m/s
+# bound gives on the softest Hertz slab (silica gel at 5 N: 0.02 x 17.2 kN/m), up to 0.1 m/s.
+# So only the sponge's rises (its tangent is 0.95-1.37 kN/m). At 0.02 m/s the tool rolling off
+# the foam's corner into the sponge could not sink as fast as the corner fell away (15 N, run 0,
+# sponge SD 2.28 -> 1.17 N for GaPE, 2.58 -> 2.08 N for the MPC).
+SOFT_FORCE_RATE_N_S = 344.0
+
 # Each run's slabs differ from the nominal ones by more than sensor noise (issue 18): every slab's
 # Young's modulus is its material's times a log-uniform factor in [1/1.25, 1.25] (a batch-to-batch
 # spread of soft materials and of wood across the grain), and its top face is raised or lowered
@@ -689,6 +697,7 @@ def _continuous_config(
     force_n: float,
     max_force_n: float,
     slabs: dict[str, tuple[float, ...]] | None = None,
+    soft_force_rate_n_s: float = SOFT_FORCE_RATE_N_S,
 ) -> Config:
     base = Config(robot=RobotConfig(name=robot))
     hybrid = replace(
@@ -706,6 +715,7 @@ def _continuous_config(
         # half into the surface), and x_d = x_r + e s_n held the tool back on the foam's edge
         # by e sin(50 deg): the crossing stuck at the junction (force 21 N > F_max).
         normal_smoothing=0.0,
+        soft_force_rate_n_s=soft_force_rate_n_s,
         **TUNED_HYBRID.get(method, {}),
     )
     controller = replace(base.teleop.controller, mode="hybrid_force", hybrid=hybrid)
@@ -733,11 +743,13 @@ def run_crossing(
     end_y_m: float = _EDGE_Y_M,
     max_force_n: float = 25.0,
     vary_slabs: bool = True,
+    soft_force_rate_n_s: float = SOFT_FORCE_RATE_N_S,
 ) -> dict[str, Any]:
     """One traverse across the slabs at F_des with one method; the time series and the slabs
-    (with `vary_slabs`, run `seed`'s drawn moduli and heights: `slab_draw`)."""
+    (with `vary_slabs`, run `seed`'s drawn moduli and heights: `slab_draw`; with
+    `soft_force_rate_n_s` 0, the speed bound of every material is the approach's)."""
     draw = slab_draw(seed) if vary_slabs else None
-    config = _continuous_config(robot_name, method, force_n, max_force_n, draw)
+    config = _continuous_config(robot_name, method, force_n, max_force_n, draw, soft_force_rate_n_s)
     z = -config.scene.clearance_m
     settle = 4.0
     travel = abs(end_y_m - start_y_m) / CROSS_SPEED_M_S
