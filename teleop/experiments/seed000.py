@@ -940,7 +940,8 @@ def run_continuous(
 
     Returns:
         {"table3": [{"method", "material", "f_des_n", "median_n", "sd_n", "mean_error_n",
-        "lost_contact_share"}], "paper_table3", "max_fluctuation_n": {METHOD: N},
+        "lost_contact_share", "median_z_n", "sd_z_n"}], "paper_table3",
+        "max_fluctuation_n": {METHOD: N},
         "max_impact_n": {METHOD: N} (the run's peak force, the approach's impact included),
         "approach_peak_n": {METHOD: N}, "traverse_peak_n": {METHOD: N} (the peak while crossing,
         000's cross-material impacts), "avg_force_error_n": {METHOD: N} (lost contact counted
@@ -1014,12 +1015,14 @@ def run_continuous(
                 solve += run["solve_us"]
                 if r == 0:
                     traces[(method, f_des)] = run
-            sds = []
+            sds, sds_z = [], []
             for material, chunks in per_material.items():
                 forces = np.concatenate(chunks)
                 if not forces.size:  # a short traverse that never reached this slab's middle
                     continue
+                forces_z = np.concatenate(per_material_z[material])
                 sds.append(float(np.std(forces)))
+                sds_z.append(float(np.std(forces_z)))
                 table.append(
                     {
                         "method": method,
@@ -1029,10 +1032,10 @@ def run_continuous(
                         "sd_n": sds[-1],
                         "mean_error_n": float(np.mean(np.abs(forces - f_des))),
                         "lost_contact_share": float(np.mean(forces <= 0.0)),
+                        "median_z_n": float(np.median(forces_z)),
+                        "sd_z_n": sds_z[-1],
                     }
                 )
-            z_forces = [np.concatenate(c) for c in per_material_z.values()]
-            sds_z = [float(np.std(z)) for z in z_forces if z.size]
             per_force.setdefault(f"{f_des:g}", {})[method] = {
                 "mean_error_n": float(np.mean(cell_err)),
                 "max_fluctuation_n": cell_fluct,
@@ -1126,9 +1129,10 @@ def format_continuous_table(r: dict[str, Any]) -> str:
     for row in r["table3"]:
         ref = paper.get((row["method"], row["material"], row["f_des_n"]))
         theirs = "" if ref is None else f"   ({ref['median_n']:.2f} +- {ref['sd_n']:.2f})"
+        along_z = f", F_z {row['median_z_n']:.2f} +- {row['sd_z_n']:.2f}" if "sd_z_n" in row else ""
         lines.append(
             f"  {row['method']:<5} {row['f_des_n']:4.0f} N {row['material']:<11}"
-            f"{row['median_n']:7.2f} +- {row['sd_n']:5.2f}{theirs}"
+            f"{row['median_n']:7.2f} +- {row['sd_n']:5.2f}{along_z}{theirs}"
         )
     keys = ("max_fluctuation_n", "max_impact_n", "approach_peak_n", "traverse_peak_n")
     for key in (*keys, "avg_force_error_n"):
@@ -1164,7 +1168,7 @@ def _plot_continuous(
     forces_n: Sequence[float],
     out_dir: Path,
 ) -> str:
-    """000 Fig 6: the contact force (and the MPC's stiffness) across the slabs."""
+    """000 Fig 6: the contact force along z across the slabs."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -1176,7 +1180,7 @@ def _plot_continuous(
         for method in methods:
             run = traces[(method, f_des)]
             moving = run["t_s"] >= run["settle_s"]
-            ax.plot(run["y_m"][moving], run["force_n"][moving], lw=0.8, label=method)
+            ax.plot(run["y_m"][moving], run["force_z_n"][moving], lw=0.8, label=method)
         for _, cy, hy, material in traces[(methods[0], f_des)]["slabs"]:
             ax.axvline(cy + hy, color="grey", lw=0.5, ls=":")
             ax.text(
@@ -1189,7 +1193,7 @@ def _plot_continuous(
                 color="grey",
             )
         ax.axhline(f_des, color="k", lw=0.6, ls="--")
-        ax.set_ylabel("normal force (N)")
+        ax.set_ylabel("force along z (N)")
         ax.set_ylim(0, 2.2 * f_des)
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=7)
