@@ -342,6 +342,18 @@ def outer_step(
     )
 
 
+def _speed_bound(config: HybridForceConfig, inp: LawInput, base_m_s: float) -> float:
+    """A force law's speed bound on the material the sensor names (`base_m_s` but on a soft
+    one, with `soft_force_rate_n_s` set)."""
+    return amendment_speed_bound_m_s(
+        base_m_s,
+        inp.hertz_gain,
+        config.desired_force_n,
+        config.soft_force_rate_n_s,
+        config.max_soft_amendment_speed_m_s,
+    )
+
+
 def _amendment(
     state: HybridState,
     config: HybridForceConfig,
@@ -359,13 +371,6 @@ def _amendment(
     step = config.max_amendment_speed_m_s * config.period_s
     if not math.isfinite(inp.stiffness_n_per_m):
         return state.impedance, -(depth + step)  # no contact yet: approach at the bounded speed
-    speed = amendment_speed_bound_m_s(
-        config.max_amendment_speed_m_s,
-        inp.hertz_gain,
-        config.desired_force_n,
-        config.soft_force_rate_n_s,
-        config.max_soft_amendment_speed_m_s,
-    )
     if law == "cfe":
         _, new_depth = cfe_step(
             LawState(depth),
@@ -373,7 +378,7 @@ def _amendment(
             config.desired_force_n,
             config.period_s,
             config.cfe_time_constant_s,
-            speed,
+            _speed_bound(config, inp, config.max_amendment_speed_m_s),
         )
     elif law == "gape":
         _, new_depth = gape_step(
@@ -382,7 +387,7 @@ def _amendment(
             config.desired_force_n,
             config.period_s,
             config.gape_time_constant_s,
-            speed,
+            _speed_bound(config, inp, config.max_amendment_speed_m_s),
         )
     else:
         assert mpc is not None
@@ -399,7 +404,10 @@ def _amendment(
                 inp.hertz_gain,
                 inp.force_rate_n_s,
             )
-            new_depth = mpc.solve(*args, plant, speed_bound_m_s=speed)
+            # The MPC's own bound (MpcConfig.max_speed_m_s), raised alike on a soft material.
+            new_depth = mpc.solve(
+                *args, plant, speed_bound_m_s=_speed_bound(config, inp, mpc.config.max_speed_m_s)
+            )
         else:
             new_depth = mpc.solve(*args)
     new_depth = min(max(new_depth, -config.max_amendment_m), config.max_amendment_m)
