@@ -219,6 +219,46 @@ def test_the_mpc_with_the_inner_loops_model_presses_without_overshoot() -> None:
     assert lag.max() > 12.0 and np.abs(lag[50:] - 10.0).max() > 1.0
 
 
+def test_the_model_follows_a_receding_surface() -> None:
+    # The loop plant of the test above on a stiff contact (1e5 N/m, a corner) whose surface
+    # falls away at 10 mm/s, as the foam's corner does under a tool rolling off it: the still
+    # surface of the model leaves the force short however long it runs (the disturbance state
+    # integrates a constant miss, not a ramp's); with the surface's rate it closes.
+    import math
+
+    from teleop.control.force_laws import InnerLoopState, inner_loop_matrices
+
+    def chase(rate_gain: float) -> tuple[float, float]:
+        config = MpcConfig(
+            inner_loop_model="second_order", disturbance_gain=0.3, surface_rate_gain=rate_gain
+        )
+        mpc, k, k_loop, period = MpcSolver(config), 1e5, 2.6e4, 0.004
+        Ad, Bd = inner_loop_matrices(config, k, k_loop, period / 4)
+        w = 2.0 * math.pi * config.loop_bandwidth_hz
+        # x: the tool's depth past the surface and its rate; the surface recedes at v from
+        # period 50 (in the surface's frame the loop sees the demand shifted by s + 2 zeta v/w).
+        x, e, s, v, errors = np.zeros(2), 0.0, 0.0, 0.0, []
+        for i in range(400):
+            f = k * max(x[0], 0.0)
+            plant = InnerLoopState(k, k_loop, e - (x[0] + s), x[1])
+            e = mpc.solve(e, f, effective_stiffness(k, k_loop), 10.0, period, None, plant)
+            if i == 50:
+                v = 0.01
+                x[1] -= v
+            for _ in range(4):
+                s += v * period / 4
+                x = Ad @ x + Bd * (e - s - 2.0 * config.loop_damping_ratio * v / w)
+            if i >= 250:
+                errors.append(abs(k * max(x[0], 0.0) - 10.0))
+        return float(np.mean(errors)), mpc.surface_rate_m_s
+
+    (still, none), (moving, rate) = chase(0.0), chase(0.05)
+    assert none == 0.0 and rate == pytest.approx(0.01, rel=0.2)
+    # Measured: 1.88 N without, 0.003 N with (the model's lead of 2 zeta v / w included; the
+    # drift alone left 1.11 N).
+    assert still > 0.3 and moving < 0.05, (still, moving)
+
+
 def test_the_offset_free_mpc_removes_a_static_error_the_model_lacks() -> None:
     # The plant's loop holds the tool 50 um short of the demand (a static error the model does
     # not have): without the disturbance estimate the force settles off F_d; with it, on F_d.

@@ -113,6 +113,17 @@ class MpcConfig:
             named within this many periods (0: the one named now): past an edge the tool
             presses both slabs for 35-50 ms and the sensor names the one carrying more, the
             soft one while the rigid corner still carries part.
+        surface_rate_gain: the second-order model's surface moves over the horizon at a rate
+            estimated from its own surface estimates (e0 - loop error - F / k, eq 14's force
+            estimate) across periods, low-passed with this share a period (0: the surface
+            stands still), the demand leading it by the loop's lag 2 zeta v / w. Only a
+            receding surface is followed (rolling off an edge, the corner falls away under the
+            tool: 15 N, the foam's corner into the sponge, F_z fell 15 -> 10 N over 18 mm while
+            the stiff model read each drop as a few micrometres), at most
+            `max_surface_rate_m_s`, and not by the rigid model (rolling off the wood's corner
+            the drift carried on past the step onto the gel: 5 N, 2.3-6.8 N); reset off the
+            surface and when the model's stiffness changes 2x (its F / k jumps).
+        max_surface_rate_m_s: the rate's ceiling.
     """
 
     horizon: int = 10
@@ -132,6 +143,8 @@ class MpcConfig:
     model_stiffness: str = "ekf"
     depth_rate_source: str = "tool"
     material_memory_periods: int = 0
+    surface_rate_gain: float = 0.0
+    max_surface_rate_m_s: float = 0.05
 
     def __post_init__(self) -> None:
         if self.model_stiffness not in ("ekf", "hertz", "stiffer"):
@@ -211,6 +224,9 @@ class MpcSolver:
     disturbance_n: float = 0.0
     _predicted_n: float | None = None
     _gains: list[float] = field(default_factory=list)
+    surface_rate_m_s: float = 0.0
+    _surface: float | None = None
+    _k_model: float = 0.0
 
     def solve(
         self,
@@ -235,6 +251,12 @@ class MpcSolver:
                 plant = replace(plant, hertz_gain=max(self._gains))
         if c.inner_loop_model == "second_order" and plant is not None:
             G, g, e_zero, k_eff = _second_order_response(c, plant, e0, force_n, period_s, desired_n)
+            # Not on a rigid model (its k_eff is the loop's): rolling off the wood's corner onto
+            # the gel the drift carried on past the step (5 N, runs 0-3: 2.3-4.4 N).
+            if c.surface_rate_gain > 0.0 and k_eff < plant.loop_stiffness_n_per_m:
+                g = g - G @ self._surface_drift(c, e_zero, k_eff, force_n, period_s)
+            else:
+                self._surface = None
         else:
             G, g, e_zero = _lag_response(c, e0, force_n, k_eff, period_s)
         if c.disturbance_gain > 0.0:
@@ -323,6 +345,25 @@ class MpcSolver:
             self.failures += 1
             return e0 - step if force_n > desired_n else e0
         return float(x[0])
+
+    def _surface_drift(
+        self, c: MpcConfig, surface_m: float, k_eff: float, force_n: float, period_s: float
+    ) -> npt.NDArray[np.float64]:
+        """(horizon,) how far the surface moves by the end of each planned period, at the rate
+        of `MpcConfig.surface_rate_gain` (updated here from this period's `surface_m`)."""
+        same_model = self._k_model > 0.0 and 0.5 < k_eff / self._k_model < 2.0
+        if force_n <= 0.0 or self._surface is None or not same_model:
+            self.surface_rate_m_s = 0.0
+        else:
+            raw = (surface_m - self._surface) / period_s
+            rate = self.surface_rate_m_s + c.surface_rate_gain * (raw - self.surface_rate_m_s)
+            self.surface_rate_m_s = min(max(rate, 0.0), c.max_surface_rate_m_s)
+        self._surface, self._k_model = surface_m, k_eff
+        # The loop damps the tool's own speed, so a tool keeping up with a surface moving at v
+        # trails its demand by 2 zeta v / w: the surface's drift in the demand's terms leads
+        # by as much.
+        lead_s = 2.0 * c.loop_damping_ratio / (2.0 * math.pi * c.loop_bandwidth_hz)
+        return self.surface_rate_m_s * (period_s * np.arange(1.0, c.horizon + 1.0) + lead_s)
 
 
 @dataclass(frozen=True)

@@ -653,12 +653,21 @@ TUNED_HYBRID: dict[str, dict[str, Any]] = {
 # / 1.58 / 4.02 / 3.78 / 1.67 / 4.56 / 1.64; with the stiffest material of the last 25 periods
 # 1.11 / 0.79 / 0.86 / 2.96 / 2.28 / 0.44 / 0.46 / 0.90 (runs 3, 4, the step up onto the gel:
 # F_z is held at 5.0-5.75 N, the rest is the gel's side pushing against the traverse).
+# Then (issue 18, with the soft speed bound) the surface's rate in the model, partial crossings
+# foam|sponge at 15 N (seeds 0 / 1, y 5-11.5 cm: F_z SD past 8.75 cm) and wood|gel at 5 N (runs
+# 0-3, y -10 to -5 cm: max |F_z - F_des| within 1 cm of the edge): none 1.28 / 1.27 N and 1.11 /
+# 0.79 / 0.86 / 0.75 N. Without the loop's lead of 2 zeta v / w: both sides, gain 0.2, 0.86 /
+# 0.82 and 1.99 / 1.52 / 1.66 / 2.44; receding only, gain 0.1, 0.87 / 0.83 and 1.33 / 1.08 /
+# 1.18 / 1.81; 0.05, 0.88 / 0.88 and 1.09 / 1.00 / 1.10 / 0.74. With the lead, gain 0.05 / 0.1:
+# 0.59 / 0.45 and 0.47 / 0.45 N, but wood|gel 2.25-4.39 / 2.55-6.82 N; the rigid model left
+# still (kept, gain 0.1): wood|gel as without the rate, foam|sponge 0.47 / 0.45 N.
 TUNED_MPC: dict[str, Any] = {
     "inner_loop_model": "second_order",
     "disturbance_gain": 0.3,
     "model_stiffness": "stiffer",
     "depth_rate_source": "force",
     "material_memory_periods": 25,
+    "surface_rate_gain": 0.1,
 }
 
 
