@@ -675,8 +675,9 @@ TUNED_MPC: dict[str, Any] = {
 # which the named material's Hertz tangent at F_d gives this force rate, the rate the 0.02 m/s
 # bound gives on the softest Hertz slab (silica gel at 5 N: 0.02 x 17.2 kN/m), up to 0.1 m/s.
 # So only the sponge's rises (its tangent is 0.95-1.37 kN/m). At 0.02 m/s the tool rolling off
-# the foam's corner into the sponge could not sink as fast as the corner fell away (15 N, run 0,
-# sponge SD 2.28 -> 1.17 N for GaPE, 2.58 -> 2.08 N for the MPC).
+# the foam's corner into the sponge could not sink as fast as the corner fell away: sponge F_z SD
+# at 15 N, runs 0-3, GaPE 2.11 -> 0.54, CFE 2.18 -> 0.77, the MPC 2.29 -> 1.18 N; it costs CFE
+# at 5 N (0.18 -> 0.63 N). Kept for every law alike, not chosen per law and force.
 SOFT_FORCE_RATE_N_S = 344.0
 
 # Each run's slabs differ from the nominal ones by more than sensor noise (issue 18): every slab's
