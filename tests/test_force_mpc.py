@@ -254,6 +254,15 @@ def test_the_model_follows_a_receding_surface() -> None:
 
     (still, none), (moving, rate) = chase(0.0), chase(0.05)
     assert none == 0.0 and rate == pytest.approx(0.01, rel=0.2)
+    # The rigid model (a k over the cap) keeps its surface still: the force falling 0.2 N a
+    # period reads as a receding surface to the compliant model, not to the rigid one.
+    for k, moves in ((1e7, False), (1e5, True)):
+        mpc = MpcSolver(MpcConfig(inner_loop_model="second_order", surface_rate_gain=0.1))
+        for i in range(20):
+            f = 10.0 - 0.2 * i
+            plant = InnerLoopState(k, 2.6e4, 0.0, 0.0)
+            mpc.solve(1e-3, f, effective_stiffness(k, 2.6e4), 10.0, 0.004, None, plant)
+        assert (mpc.surface_rate_m_s > 0.0) == moves, k
     # Measured: 1.88 N without, 0.003 N with (the model's lead of 2 zeta v / w included; the
     # drift alone left 1.11 N).
     assert still > 0.3 and moving < 0.05, (still, moving)

@@ -252,7 +252,7 @@ class MpcSolver:
         if c.inner_loop_model == "second_order" and plant is not None:
             G, g, e_zero, k_eff = _second_order_response(c, plant, e0, force_n, period_s, desired_n)
             # Not on a rigid model (its k_eff is the loop's): rolling off the wood's corner onto
-            # the gel the drift carried on past the step (5 N, runs 0-3: 2.3-4.4 N).
+            # the gel the drift carried on past the step (5 N, runs 0-3: 2.3-6.8 N).
             if c.surface_rate_gain > 0.0 and k_eff < plant.loop_stiffness_n_per_m:
                 g = g - G @ self._surface_drift(c, e_zero, k_eff, force_n, period_s)
             else:
