@@ -109,7 +109,7 @@ def test_seed000_continuous_small_has_the_documented_keys(tmp_path) -> None:
     }
     assert all({"median_z_n", "sd_z_n"} <= set(r) for r in result["table3"])
     cell = result["per_force"]["10"]["mpc"]
-    assert {"max_fluctuation_z_n", "sd_z_n", "traverse_peak_n"} <= set(cell)
+    assert {"mean_error_z_n", "max_fluctuation_z_n", "sd_z_n", "traverse_peak_n"} <= set(cell)
     # On flat slabs the press is vertical: F_z is |F_n| but for the side of a slab at an edge.
     assert cell["max_fluctuation_z_n"] <= cell["max_fluctuation_n"] + 1e-9
     assert cell["sd_z_n"] == pytest.approx(cell["sd_n"], abs=0.05)

@@ -956,8 +956,8 @@ def run_continuous(
         "approach_peak_n": {METHOD: N}, "traverse_peak_n": {METHOD: N} (the peak while crossing,
         000's cross-material impacts), "avg_force_error_n": {METHOD: N} (lost contact counted
         as |F_des|), "per_force": {F_DES: {METHOD: {"mean_error_n", "max_fluctuation_n", "sd_n"
-        (the worst material's), "lost_contact_share", "max_fluctuation_z_n", "sd_z_n" (the same
-        on the contact force's z, the force 000 records), "traverse_peak_n"}}},
+        (the worst material's), "lost_contact_share", "mean_error_z_n", "max_fluctuation_z_n",
+        "sd_z_n" (the same on the contact force's z, the force 000 records), "traverse_peak_n"}}},
         "max_impact_reduction", "avg_force_error_reduction" (against the better baseline at each
         force, averaged), "force_error_reduction_per_force",
         "traverse_impact_reduction_per_force", "mpc_solve_us": {"p50", "p99"}, "sweep": {"backend",
@@ -994,7 +994,10 @@ def run_continuous(
         for f_des in forces_n:
             per_material: dict[str, list[npt.NDArray[np.float64]]] = {}
             per_material_z: dict[str, list[npt.NDArray[np.float64]]] = {}
-            cell_fluct, cell_fluct_z, cell_peak, cell_err, cell_lost = 0.0, 0.0, 0.0, [], []
+            cell_fluct, cell_fluct_z, cell_peak = 0.0, 0.0, 0.0
+            cell_err: list[float] = []
+            cell_err_z: list[float] = []
+            cell_lost: list[float] = []
             for r in range(runs):
                 run = next(next_crossing)  # crossing_points' order: this method, force and run
                 for material, forces in _segments(run).items():
@@ -1021,6 +1024,7 @@ def run_continuous(
                 err = np.abs(run["force_n"][moving] - f_des)
                 error.setdefault(method, []).append(float(err.mean()))
                 cell_err.append(float(err.mean()))
+                cell_err_z.append(float(np.abs(run["force_z_n"][moving] - f_des).mean()))
                 cell_lost.append(float(np.mean(run["force_n"][moving] <= 0.0)))
                 solve += run["solve_us"]
                 if r == 0:
@@ -1054,6 +1058,7 @@ def run_continuous(
                 "sd_n": max(sds) if sds else float("nan"),
                 "lost_contact_share": float(np.mean(cell_lost)),
                 # The same two on F_z, the force 000 records ("along the z-axis").
+                "mean_error_z_n": float(np.mean(cell_err_z)),
                 "max_fluctuation_z_n": cell_fluct_z,
                 "sd_z_n": max(sds_z) if sds_z else float("nan"),
                 "traverse_peak_n": cell_peak,
@@ -1158,9 +1163,9 @@ def format_continuous_table(r: dict[str, Any]) -> str:
             )
             if "sd_z_n" in v:
                 lines.append(
-                    f"{'':14}along z: max fluctuation "
-                    f"{v['max_fluctuation_z_n']:.2f} N, worst SD {v['sd_z_n']:.2f} N; "
-                    f"traverse peak {v['traverse_peak_n']:.2f} N"
+                    f"{'':14}along z: mean error {v.get('mean_error_z_n', float('nan')):.2f} N, "
+                    f"max fluctuation {v['max_fluctuation_z_n']:.2f} N, worst SD "
+                    f"{v['sd_z_n']:.2f} N; traverse peak {v['traverse_peak_n']:.2f} N"
                 )
     if "max_impact_reduction" in r:
         lines.append(
