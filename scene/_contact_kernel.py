@@ -39,7 +39,6 @@ _CODES = {"rigid": _RIGID, "hertz": _HERTZ, "kelvin_voigt": _KELVIN_VOIGT}
 _DBL_MIN = 2.2250738585072014e-308
 
 
-
 @intrinsic
 def _fma_intrinsic(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
     """a * b + c rounded once (LLVM's fma: what OpenBLAS's gemm kernel does per term)."""
