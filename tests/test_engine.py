@@ -518,9 +518,11 @@ def test_engine_runs_and_follows_targets(engine: Engine) -> None:
     # 20 Hz sends lapse past the watchdog (a hold the next target releases): wait on all three.
     snap = _wait(
         engine,
-        lambda s: s.tool_world_m[1] - start.anchor_world_m[1] > 0.015
-        and s.targets_received >= 40
-        and not s.held,
+        lambda s: (
+            s.tool_world_m[1] - start.anchor_world_m[1] > 0.015
+            and s.targets_received >= 40
+            and not s.held
+        ),
         "the tool to follow",
         target=_here(engine, (0.0, 0.02, 0.0)),
     )
@@ -539,10 +541,12 @@ def test_a_host_stall_in_the_engine_process_is_noticed(engine: Engine) -> None:
     # let SIGSTOP land mid-move, and the fault then never cleared (CI, stop 24).
     _wait(
         engine,
-        lambda s: not s.faulted
-        and not s.held
-        and float(np.linalg.norm(s.master_target_world_m - np.asarray(here.world_m))) < 1e-6
-        and float(np.linalg.norm(s.handle_world_m - np.asarray(here.world_m))) < 1e-3,
+        lambda s: (
+            not s.faulted
+            and not s.held
+            and float(np.linalg.norm(s.master_target_world_m - np.asarray(here.world_m))) < 1e-6
+            and float(np.linalg.norm(s.handle_world_m - np.asarray(here.world_m))) < 1e-3
+        ),
         "the master to settle at home",
         target=here,
     )
@@ -561,8 +565,10 @@ def test_a_host_stall_in_the_engine_process_is_noticed(engine: Engine) -> None:
     # replies are taken when the client polls.
     _wait(
         engine,
-        lambda s: engine.poll_error() is None
-        and any(f.kind == "stall" and f.gap_ms >= 990.0 for f in engine.faults),
+        lambda s: (
+            engine.poll_error() is None
+            and any(f.kind == "stall" and f.gap_ms >= 990.0 for f in engine.faults)
+        ),
         "the stall's reply",
         target=here,
     )

@@ -131,7 +131,7 @@ def test_tdpn_keeps_each_direction_passive_where_pf_does_not(tmp_path: Path) -> 
 
 
 def test_the_1dof_only_scheme_is_refused_by_a_session() -> None:
-    """"direct" (the 1-DoF loop's velocity-forward / PD-force-back reference) is not a session
+    """ "direct" (the 1-DoF loop's velocity-forward / PD-force-back reference) is not a session
     scheme: the session's wired coupling is "pf" without the network."""
     config = apply_overrides(Config(), {"teleop.bilateral.name": "direct"})
     with pytest.raises(ValueError, match=r"name='direct' runs only in the 1-DoF loop"):
