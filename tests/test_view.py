@@ -202,6 +202,22 @@ def test_a_visual_mode_switch_asks_for_the_cloud_again() -> None:
         view.cloud_version = 3  # the page shows scan 3
         assert not view.set_visuals("light", q) and view.cloud_version == 3
         assert view.set_visuals("full", q) and view.cloud_version == 0
+        # Without the robot a snapshot moves nothing of it; a mode switch draws it again.
+        from dataclasses import replace
+
+        from teleop.engine import EngineSnapshot
+
+        view.remove_robot()
+        view.remove_robot()  # twice is harmless
+        q_all = np.zeros_like(EngineSnapshot().q_rad)
+        q_all[: q.shape[0]] = q + 0.1
+        moved = replace(EngineSnapshot(), nq=q.shape[0], q_rad=q_all)
+        before = view.robot_updates
+        view.draw(moved)
+        assert view.robot_updates == before
+        assert view.set_visuals("light", q)
+        view.draw(moved)
+        assert view.robot_updates == before + 1
     finally:
         with contextlib.redirect_stdout(sys.stderr):
             server.stop()

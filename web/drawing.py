@@ -263,13 +263,19 @@ class SceneView:
             head_length=0.02,
         )
 
-    def _draw_robot(self, q_rad: npt.NDArray[np.float64], visuals: str) -> None:
-        """The robot's meshes for a visual mode (and the lights that go with it)."""
+    def remove_robot(self) -> None:
+        """Takes the robot's meshes off the page; `draw` leaves it off until a visual mode is
+        set again (`web.page_probe` measures the scene without it)."""
         if self._urdf is not None:
             with warnings.catch_warnings():
                 # ViserUrdf removes each link after its parent already took it along.
                 warnings.simplefilter("ignore", UserWarning)
                 self._urdf.remove()
+            self._urdf = None
+
+    def _draw_robot(self, q_rad: npt.NDArray[np.float64], visuals: str) -> None:
+        """The robot's meshes for a visual mode (and the lights that go with it)."""
+        self.remove_robot()
         scene = self.server.scene
         if visuals == "light":
             # The collision meshes: 3.4 k triangles for the Panda against 128 k visual ones.

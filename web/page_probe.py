@@ -202,8 +202,8 @@ def _static_scene(
     if "block" in drop:
         for node in view.object_nodes.values():
             node.remove()
-    if "robot" in drop and view._urdf is not None:
-        view._urdf.remove()
+    if "robot" in drop:
+        view.remove_robot()
     if "gizmo" in drop:
         view.target.remove()
     if "arrows" in drop:
