@@ -65,6 +65,11 @@ def hertz_gain(effective_modulus_pa: float, radius_m: float) -> float:
     return 4.0 / 3.0 * effective_modulus_pa * math.sqrt(radius_m)
 
 
+def hertz_tangent_n_per_m(gain: float, force_n: float) -> float:
+    """000 eq 11's tangent dF/dd at the force F: with F = K d^(3/2), 1.5 K^(2/3) F^(1/3)."""
+    return 1.5 * gain ** (2.0 / 3.0) * force_n ** (1.0 / 3.0)
+
+
 def hunt_crossley_lambda(
     gain: float, restitution: float, v_ref_m_s: float = HUNT_CROSSLEY_V_REF_M_S
 ) -> float:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from scene.contact_laws import hertz_gain
+from scene.contact_laws import hertz_gain, hertz_tangent_n_per_m
 from scene.robots import RobotModel
 from teleop.control.force_laws import (
     LawInput,
@@ -96,6 +96,7 @@ def test_the_speed_bound_rises_only_where_the_material_is_soft() -> None:
     # k_t = 1.5 * 371.1 * 2.466 = 1373 N/m, and 344 N/s / 1373 N/m = 0.2506 m/s.
     sponge = hertz_gain(33921.3, 0.025)
     assert sponge == pytest.approx(7151.2, rel=1e-4)
+    assert hertz_tangent_n_per_m(sponge, 15.0) == pytest.approx(1372.7, rel=1e-3)
     assert amendment_speed_bound_m_s(0.02, sponge, 15.0, 344.0, 1.0) == pytest.approx(
         0.2506, rel=1e-3
     )

@@ -42,7 +42,7 @@ from haptics.estimation.stiffness_ekf import (
     impedance_force_n,
 )
 from haptics.jit import kernel
-from scene.contact_laws import hertz_gain
+from scene.contact_laws import hertz_gain, hertz_tangent_n_per_m
 
 if TYPE_CHECKING:
     from haptics.dynamics import SlaveDynamics
@@ -443,7 +443,7 @@ def _second_order_response(
         if not math.isfinite(plant.hertz_gain):
             return _rigid_response(c, plant, e0, force_n)
         f_ref = max(force_n, 0.1 * desired_n)
-        tangent = 1.5 * plant.hertz_gain ** (2.0 / 3.0) * f_ref ** (1.0 / 3.0)
+        tangent = hertz_tangent_n_per_m(plant.hertz_gain, f_ref)
         ekf_known = k > 0 and math.isfinite(k)
         k = max(k, tangent) if c.model_stiffness == "stiffer" and ekf_known else tangent
     if c.rigid_above_cap and k > c.model_stiffness_cap_n_per_m and math.isfinite(k):
@@ -530,8 +530,7 @@ def amendment_speed_bound_m_s(
     """
     if force_rate_n_s <= 0.0 or not (math.isfinite(gain) and gain > 0.0) or desired_n <= 0.0:
         return base_m_s
-    tangent = 1.5 * gain ** (2.0 / 3.0) * desired_n ** (1.0 / 3.0)
-    return max(base_m_s, min(cap_m_s, force_rate_n_s / tangent))
+    return max(base_m_s, min(cap_m_s, force_rate_n_s / hertz_tangent_n_per_m(gain, desired_n)))
 
 
 def effective_stiffness(k_contact: float, k_loop: float) -> float:
